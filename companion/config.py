@@ -1,0 +1,311 @@
+"""Typed, validated configuration loaded once from YAML.
+
+The configuration is a tree of frozen dataclasses. :func:`load_config` reads a YAML file
+(or :func:`config_from_dict` a mapping), rejects unknown keys and out-of-range values with the
+dotted path of the key and the reason (``ConfigError("planner.order", "must be >= 3, got 2")``),
+and fills in defaults for keys that are absent. Nothing else in the package reads files or
+environment variables for configuration.
+
+Ranges are declared next to each field with :func:`num`; cross-field rules live in each
+section's ``_check`` method.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Union, get_args, get_origin
+
+import yaml
+
+from companion.errors import ConfigError
+
+
+def num(default: float | int | None, *, ge: float | None = None, gt: float | None = None,
+        le: float | None = None, lt: float | None = None, doc: str = "") -> Any:
+    """A numeric field with bounds, checked at load time."""
+    return field(default=default, metadata={"ge": ge, "gt": gt, "le": le, "lt": lt, "doc": doc})
+
+
+# --------------------------------------------------------------------------------------------
+# Sections
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class VehicleConfig:
+    """Dynamic limits handed to the planner (paper eq. asmautopilot) and the search altitude."""
+
+    max_speed_m_s: float = num(1.0, gt=0.0, le=30.0)
+    max_accel_m_s2: float = num(1.0, gt=0.0, le=20.0)
+    search_altitude_m: float = num(10.0, gt=0.0, le=500.0, doc="height above the target plane")
+    start_north_m: float = num(0.0, doc="start position of the simulated vehicle")
+    start_east_m: float = num(0.0)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Obstacle:
+    north_m: float = num(0.0)
+    east_m: float = num(0.0)
+    radius_m: float = num(1.0, gt=0.0)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class AreaConfig:
+    """The search area: a box in local NED that is also the geofence for setpoints."""
+
+    north_min_m: float = num(-35.0)
+    north_max_m: float = num(35.0)
+    east_min_m: float = num(-35.0)
+    east_max_m: float = num(35.0)
+    safe_distance_m: float = num(1.0, ge=0.0, doc="clearance kept from obstacle circles")
+    obstacles: tuple[Obstacle, ...] = ()
+
+    def _check(self) -> list[tuple[str, str]]:
+        out = []
+        if not self.north_max_m > self.north_min_m:
+            out.append(("north_max_m", f"must be greater than north_min_m ({self.north_min_m})"))
+        if not self.east_max_m > self.east_min_m:
+            out.append(("east_max_m", f"must be greater than east_min_m ({self.east_min_m})"))
+        return out
+
+    def contains(self, north_m: float, east_m: float, margin_m: float = 0.0) -> bool:
+        return (self.north_min_m - margin_m <= north_m <= self.north_max_m + margin_m
+                and self.east_min_m - margin_m <= east_m <= self.east_max_m + margin_m)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RssConfig:
+    """Log-distance path loss: RSS = p0_dbm - 10 n log10(d / d0_m) + N(0, sigma_db^2)."""
+
+    p0_dbm: float = num(-40.0, ge=-150.0, le=30.0)
+    path_loss_exponent: float = num(2.0, gt=0.5, le=6.0)
+    d0_m: float = num(1.0, gt=0.0)
+    sigma_db: float = num(2.0, gt=0.0, le=20.0)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MeasurementConfig:
+    kind: Literal["range", "rss"] = "range"
+    sigma_m: float = num(0.1, gt=0.0, le=50.0, doc="range noise std dev")
+    max_range_m: float = num(300.0, gt=0.0)
+    rate_hz: float = num(2.0, gt=0.0, le=100.0, doc="beacon measurement rate")
+    rss: RssConfig = field(default_factory=RssConfig)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class EstimatorConfig:
+    kind: Literal["nls", "ekf"] = "nls"
+    gate_sigma: float = num(4.0, gt=1.0, le=100.0, doc="outlier gate on normalised residuals")
+    window: int = num(400, ge=10, le=100000, doc="measurements solved exactly; older ones summarised")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class DensityConfig:
+    max_order: int = num(48, ge=4, le=200, doc="cap on ceil(n^(3/4)+2); NLP parameter size")
+    margin_m: float = num(10.0, ge=0.0, doc="density domain = search area widened by this")
+    window: int = num(0, ge=0, doc="most recent estimates used (0 = all, as the paper)")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class WeightsConfig:
+    time: float = num(1.0, ge=0.0)
+    accel: float = num(1.0, ge=0.0)
+    density: float = num(1.0, ge=0.0)
+    fim: float = num(1.0, ge=0.0)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SolverConfig:
+    max_iter: int = num(200, ge=1, le=100000)
+    tol: float = num(1e-6, gt=0.0, lt=1.0)
+    max_wall_time_s: float = num(1.0, gt=0.0, doc="a solve slower than this is a failure")
+    print_level: int = num(0, ge=0, le=12)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PlannerConfig:
+    replan_period_s: float = num(5.0, gt=0.0, le=120.0, doc="Delta T of the paper")
+    order: int = num(7, ge=3, le=20, doc="order m of the trajectory")
+    elevated_order: int = num(30, ge=6, le=200, doc="m_el for the limit/obstacle coefficients")
+    min_horizon_s: float = num(5.0, gt=0.0, doc="lower bound on t_f - t_i (>= replan period)")
+    max_horizon_s: float = num(120.0, gt=0.0)
+    fim_samples: int = num(12, ge=2, le=200, doc="points of the plan where the FIM is summed")
+    fim: bool = True
+    faithful: bool = False
+    weights: WeightsConfig = field(default_factory=WeightsConfig)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+
+    def _check(self) -> list[tuple[str, str]]:
+        out = []
+        if self.elevated_order < 2 * self.order:
+            out.append(("elevated_order", f"must be >= 2 * order ({2 * self.order})"))
+        if self.min_horizon_s < self.replan_period_s:
+            out.append(("min_horizon_s",
+                        f"must be >= replan_period_s ({self.replan_period_s}); a shorter plan collapses"))
+        if self.max_horizon_s <= self.min_horizon_s:
+            out.append(("max_horizon_s", f"must be greater than min_horizon_s ({self.min_horizon_s})"))
+        return out
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TerminationConfig:
+    radius_m: float = num(1.0, gt=0.0, doc="r_t: localized when within this of the estimate")
+    max_sigma_m: float = num(0.5, gt=0.0, doc="... and the estimate's 1-sigma radius below this")
+    max_time_s: float = num(400.0, gt=0.0, doc="t_max: give up after this")
+    min_measurements: int = num(10, ge=1)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SimConfig:
+    dt_s: float = num(0.05, gt=0.0, le=1.0, doc="integration step of the closed-loop simulation")
+    tracking: Literal["ideal"] = "ideal"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Config:
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    area: AreaConfig = field(default_factory=AreaConfig)
+    measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    density: DensityConfig = field(default_factory=DensityConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    termination: TerminationConfig = field(default_factory=TerminationConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+
+
+# --------------------------------------------------------------------------------------------
+# Loader
+# --------------------------------------------------------------------------------------------
+
+
+def load_config(path: str | Path) -> Config:
+    """Load and validate a YAML configuration file."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError("", f"cannot read config file {p}: {exc.strerror or exc}") from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError("", f"{p}: not valid YAML: {exc}") from exc
+    if data is None:
+        data = {}
+    return config_from_dict(data)
+
+
+def config_from_dict(data: Any) -> Config:
+    """Build a :class:`Config` from a mapping (as parsed from YAML)."""
+    return _build(Config, data, "")
+
+
+def replace_path(cfg: Config, dotted: str, value: Any) -> Config:
+    """A copy of ``cfg`` with one dotted key replaced, validated like a loaded value."""
+    return config_from_dict(_set_in(as_dict(cfg), dotted.split("."), value))
+
+
+def as_dict(obj: Any) -> Any:
+    """The configuration as plain dicts/lists (e.g. to write it beside a report)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: as_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, tuple):
+        return [as_dict(x) for x in obj]
+    return obj
+
+
+def _set_in(d: dict[str, Any], keys: list[str], value: Any) -> dict[str, Any]:
+    if keys[0] not in d:
+        raise ConfigError(".".join(keys), "unknown key")
+    out = dict(d)
+    out[keys[0]] = value if len(keys) == 1 else _set_in(out[keys[0]], keys[1:], value)
+    return out
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _build(cls: type, data: Any, path: str) -> Any:
+    if not isinstance(data, Mapping):
+        raise ConfigError(path, f"must be a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in fields:
+            known = ", ".join(sorted(fields))
+            raise ConfigError(_join(path, str(key)), f"unknown key (known keys: {known})")
+    kwargs = {}
+    for name, f in fields.items():
+        if name in data:
+            kwargs[name] = _coerce(hints[name], data[name], _join(path, name), f.metadata)
+    obj = cls(**kwargs)
+    check = getattr(obj, "_check", None)
+    if check is not None:
+        problems = check()
+        if problems:
+            key, reason = problems[0]
+            raise ConfigError(_join(path, key), reason)
+    return obj
+
+
+def _coerce(tp: Any, value: Any, path: str, meta: Mapping[str, Any]) -> Any:
+    origin = get_origin(tp)
+    if origin in (Union, types.UnionType):
+        args = [a for a in get_args(tp) if a is not type(None)]
+        if value is None:
+            if len(args) < len(get_args(tp)):
+                return None
+            raise ConfigError(path, "must not be empty")
+        return _coerce(args[0], value, path, meta)
+    if origin is Literal:
+        choices = get_args(tp)
+        if value not in choices:
+            raise ConfigError(path, f"must be one of {', '.join(map(repr, choices))}, got {value!r}")
+        return value
+    if origin is tuple:
+        (item_tp, _) = get_args(tp)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(path, f"must be a list, got {type(value).__name__}")
+        return tuple(_coerce(item_tp, v, f"{path}[{i}]", {}) for i, v in enumerate(value))
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        return _build(tp, value, path)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(path, f"must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(path, f"must be an integer, got {value!r}")
+        _check_range(float(value), path, meta)
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(path, f"must be a number, got {value!r}")
+        v = float(value)
+        if not math.isfinite(v):
+            raise ConfigError(path, f"must be finite, got {value!r}")
+        _check_range(v, path, meta)
+        return v
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(path, f"must be a string, got {value!r}")
+        return value
+    raise ConfigError(path, f"unsupported type {tp!r}")  # pragma: no cover - programming error
+
+
+def _check_range(v: float, path: str, meta: Mapping[str, Any]) -> None:
+    ge, gt, le, lt = meta.get("ge"), meta.get("gt"), meta.get("le"), meta.get("lt")
+    if ge is not None and not v >= ge:
+        raise ConfigError(path, f"must be >= {ge:g}, got {v:g}")
+    if gt is not None and not v > gt:
+        raise ConfigError(path, f"must be > {gt:g}, got {v:g}")
+    if le is not None and not v <= le:
+        raise ConfigError(path, f"must be <= {le:g}, got {v:g}")
+    if lt is not None and not v < lt:
+        raise ConfigError(path, f"must be < {lt:g}, got {v:g}")
