@@ -112,6 +112,8 @@ def derivative_matrix(m: int, t0: float = 0.0, tf: float = 1.0) -> FloatArray:
 
 def derivative(cp: Any, t0: float | Any = 0.0, tf: float | Any = 1.0) -> Any:
     """Control points of the derivative (order m-1). ``tf - t0`` may be symbolic."""
+    if not (_is_casadi(t0) or _is_casadi(tf)):
+        _check_interval(t0, tf)
     m = cp.shape[0] - 1
     return (_derivative_matrix_unit(m).T @ cp) / (tf - t0)
 
