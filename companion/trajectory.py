@@ -79,6 +79,8 @@ class Trajectory:
 
     def sample(self, t_s: float) -> TrajectorySample:
         """Position, velocity and acceleration at time ``t_s`` (clamped to the interval)."""
+        if not np.isfinite(t_s):
+            raise ValueError(f"sample time must be finite, got {t_s}")
         if t_s >= self.tf_s:
             zero = np.zeros(2)
             return TrajectorySample(t_s, self.end.copy(), zero, zero.copy(), self.down_m)
@@ -97,12 +99,19 @@ class Trajectory:
         return bernstein.evaluate(self.control_points, t, self.t0_s, self.tf_s)
 
     def velocities(self, times_s: FloatArray) -> FloatArray:
-        t = np.clip(np.asarray(times_s, dtype=float), self.t0_s, self.tf_s)
-        return bernstein.evaluate(self._vel_cp, t, self.t0_s, self.tf_s)
+        """Velocities ``(len(times), 2)``; zero outside the interval, as in :meth:`sample`."""
+        return self._held(self._vel_cp, times_s)
 
     def accelerations(self, times_s: FloatArray) -> FloatArray:
-        t = np.clip(np.asarray(times_s, dtype=float), self.t0_s, self.tf_s)
-        return bernstein.evaluate(self._acc_cp, t, self.t0_s, self.tf_s)
+        """Accelerations ``(len(times), 2)``; zero outside the interval, as in :meth:`sample`."""
+        return self._held(self._acc_cp, times_s)
+
+    def _held(self, cp: FloatArray, times_s: FloatArray) -> FloatArray:
+        raw = np.atleast_1d(np.asarray(times_s, dtype=float))
+        t = np.clip(raw, self.t0_s, self.tf_s)
+        out = bernstein.evaluate(cp, t, self.t0_s, self.tf_s)
+        outside = (raw < self.t0_s) | (raw > self.tf_s)
+        return np.where(outside[:, None], 0.0, out)
 
     def split_at(self, t_s: float) -> Trajectory:
         """The part of this trajectory from ``t_s`` to ``tf_s`` as a Trajectory of the same order.
