@@ -1,0 +1,39 @@
+"""Helpers for the MAVLink layer tests: where the recorded SITL logs are, and a peer codec."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.recorder import tlog_frames
+
+DATA_DIR = (Path(__file__).resolve().parents[2] / ".." / "shared" / "data").resolve()
+PX4_LOG = DATA_DIR / "px4_sitl_beacon.tlog"
+ARDUPILOT_LOG = DATA_DIR / "ardupilot_sitl_beacon.tlog"
+
+
+def require(path: Path) -> Path:
+    """The log at ``path``, or skip: CI puts shared/ beside the clone, a bare checkout has none."""
+    if not path.is_file():
+        pytest.skip(f"recorded SITL log not found at {path} (shared/ is expected beside the repo)")
+    return path
+
+
+def peer(system: int = 1, component: int = 1) -> mavlink.MAVLink:
+    """A pymavlink codec standing for another component (the autopilot by default)."""
+    return mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
+
+
+def decode_all(data: bytes) -> list[mavlink.MAVLink_message]:
+    """Decode bytes with pymavlink's own parser: an independent oracle for what we send."""
+    parser = mavlink.MAVLink(None)
+    return parser.parse_buffer(data) or []
+
+
+@functools.cache
+def log_frames(path: Path) -> tuple[tuple[float, bytes], ...]:
+    """The ``(timestamp_s, raw)`` records of a tlog, read once per session."""
+    return tuple(tlog_frames(path))
