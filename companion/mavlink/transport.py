@@ -1,0 +1,314 @@
+"""Thin asyncio byte movers between a socket (or serial port) and the endpoint.
+
+After websockets' ``asyncio/connection.py``: a transport calls ``on_bytes(data)`` for what arrives
+and ``send(data)`` writes; it knows nothing of MAVLink. Connection strings follow pymavlink's forms:
+
+- ``udpin:HOST:PORT`` (``udp:`` too): listen; reply to the address of the last datagram received.
+- ``udpout:HOST:PORT``: send to HOST:PORT, receive its replies.
+- ``tcp:HOST:PORT``: connect, and reconnect (with a delay) whenever the connection drops.
+- ``tcpin:HOST:PORT``: listen; one client at a time (a new client replaces the current one).
+- ``serial:DEVICE:BAUD`` or ``DEVICE,BAUD`` or ``DEVICE`` (57600 baud), e.g. ``/dev/ttyAMA0,921600``.
+
+IPv6 hosts go in brackets: ``udpin:[::]:14540``. Sending before a peer is known (udpin before the
+first datagram, tcp while disconnected) drops the data and counts it in ``dropped``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import socket
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal, Protocol, cast
+
+from companion.errors import InputError
+
+log = logging.getLogger(__name__)
+
+Kind = Literal["udpin", "udpout", "tcp", "tcpin", "serial"]
+BytesHandler = Callable[[bytes], None]
+DEFAULT_BAUD = 57600
+_SCHEMES: dict[str, Kind] = {
+    "udp": "udpin", "udpin": "udpin", "udpout": "udpout", "tcp": "tcp", "tcpin": "tcpin",
+    "serial": "serial",
+}  # fmt: skip
+
+
+@dataclass(frozen=True, slots=True)
+class TransportSpec:
+    """A parsed connection string: ``host``/``port`` for sockets, ``device``/``baudrate`` for serial."""
+
+    kind: Kind
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baudrate: int = 0
+
+
+def _host_port(rest: str, url: str, *, listening: bool) -> tuple[str, int]:
+    if rest.startswith("["):
+        host, sep, port_text = rest[1:].partition("]:")
+        if not sep:
+            raise InputError(f"{url!r}: an IPv6 host needs the form [ADDR]:PORT")
+    else:
+        host, sep, port_text = rest.rpartition(":")
+        if not sep:
+            raise InputError(f"{url!r}: expected HOST:PORT after the scheme")
+    if not host:
+        raise InputError(f"{url!r}: missing host")
+    if not port_text.isdigit():
+        raise InputError(f"{url!r}: port must be a number, got {port_text!r}")
+    port = int(port_text)
+    low = 0 if listening else 1  # port 0 = pick a free port, only meaningful when listening
+    if not low <= port <= 65535:
+        raise InputError(f"{url!r}: port must be in {low}..65535, got {port}")
+    return host, port
+
+
+def _baud(text: str, url: str) -> int:
+    if not text.isdigit() or int(text) <= 0:
+        raise InputError(f"{url!r}: baud rate must be a positive integer, got {text!r}")
+    return int(text)
+
+
+def parse_url(url: str) -> TransportSpec:
+    """Parse a pymavlink-style connection string (see module docstring); InputError if invalid."""
+    url = url.strip()
+    if not url:
+        raise InputError("empty connection string")
+    scheme, sep, rest = url.partition(":")
+    kind = _SCHEMES.get(scheme.lower()) if sep else None
+    if kind == "serial":
+        device, sep2, baud = rest.rpartition(":")
+        if not sep2:
+            device, baud = rest, str(DEFAULT_BAUD)
+        if not device:
+            raise InputError(f"{url!r}: missing serial device")
+        return TransportSpec(kind="serial", device=device, baudrate=_baud(baud, url))
+    if kind is not None:
+        host, port = _host_port(rest, url, listening=kind in ("udpin", "tcpin"))
+        return TransportSpec(kind=kind, host=host, port=port)
+    if url.startswith(("/", "COM", "com")):
+        device, sep2, baud = url.partition(",")
+        return TransportSpec(
+            kind="serial", device=device, baudrate=_baud(baud, url) if sep2 else DEFAULT_BAUD
+        )
+    raise InputError(
+        f"{url!r}: unknown connection string; expected udpin:, udpout:, tcp:, tcpin:, serial: "
+        "or a device path such as /dev/ttyAMA0,921600"
+    )
+
+
+class Transport(Protocol):
+    """What the link needs from a transport."""
+
+    dropped: int
+
+    def send(self, data: bytes) -> None: ...
+
+    async def close(self) -> None: ...
+
+    @property
+    def local_address(self) -> tuple[str, int] | None: ...
+
+
+class _Udp(asyncio.DatagramProtocol):
+    """UDP both ways; ``peer`` fixed (udpout) or learnt from the last datagram (udpin)."""
+
+    def __init__(self, on_bytes: BytesHandler, peer: tuple[str, int] | None) -> None:
+        self._on_bytes = on_bytes
+        self._peer: Any = peer
+        self._learn = peer is None
+        self._transport: asyncio.DatagramTransport | None = None
+        self.dropped = 0
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self._transport = cast(asyncio.DatagramTransport, transport)
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        if self._learn:
+            self._peer = addr
+        self._on_bytes(data)
+
+    def error_received(self, exc: Exception) -> None:
+        log.debug("UDP error (peer gone?): %s", exc)
+
+    def send(self, data: bytes) -> None:
+        if self._transport is None or self._peer is None or self._transport.is_closing():
+            self.dropped += 1
+            return
+        self._transport.sendto(data, self._peer)
+
+    async def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        if self._transport is None:
+            return None
+        name = self._transport.get_extra_info("sockname")
+        return (name[0], name[1]) if name else None
+
+
+class _Stream(asyncio.Protocol):
+    """One byte stream (TCP connection or serial port)."""
+
+    def __init__(self, on_bytes: BytesHandler, on_lost: Callable[[_Stream], None]) -> None:
+        self._on_bytes = on_bytes
+        self._on_lost = on_lost
+        self.transport: asyncio.Transport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = cast(asyncio.Transport, transport)
+
+    def data_received(self, data: bytes) -> None:
+        self._on_bytes(data)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.transport = None
+        self._on_lost(self)
+
+
+class _StreamTransport:
+    """Sends on the current stream, if any; subclasses decide how streams come and go."""
+
+    def __init__(self) -> None:
+        self._stream: _Stream | None = None
+        self.dropped = 0
+        self._local: tuple[str, int] | None = None
+
+    def send(self, data: bytes) -> None:
+        stream = self._stream
+        if stream is None or stream.transport is None or stream.transport.is_closing():
+            self.dropped += 1
+            return
+        stream.transport.write(data)
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        return self._local
+
+    def _lost(self, stream: _Stream) -> None:
+        if self._stream is stream:
+            self._stream = None
+
+    async def close(self) -> None:
+        if self._stream is not None and self._stream.transport is not None:
+            self._stream.transport.close()
+        self._stream = None
+
+
+class _TcpClient(_StreamTransport):
+    """``tcp:``: connect, reconnect after ``retry_s`` whenever the connection is lost or refused."""
+
+    def __init__(self, host: str, port: int, on_bytes: BytesHandler, retry_s: float) -> None:
+        super().__init__()
+        self._host, self._port, self._on_bytes, self._retry_s = host, port, on_bytes, retry_s
+        self._closed = asyncio.Event()
+        self._task = asyncio.get_running_loop().create_task(self._run())
+
+    async def _run(self) -> None:
+        loop = asyncio.get_running_loop()
+        while not self._closed.is_set():
+            lost = asyncio.Event()
+
+            def make(lost: asyncio.Event = lost) -> _Stream:
+                def on_lost(stream: _Stream) -> None:
+                    self._lost(stream)
+                    lost.set()
+
+                return _Stream(self._on_bytes, on_lost)
+
+            try:
+                _, proto = await loop.create_connection(make, self._host, self._port)
+                self._stream = proto
+                log.info("tcp: connected to %s:%d", self._host, self._port)
+                await lost.wait()
+                log.warning("tcp: connection to %s:%d lost", self._host, self._port)
+            except OSError as exc:
+                log.debug("tcp: connect to %s:%d failed: %s", self._host, self._port, exc)
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(self._retry_s):
+                    await self._closed.wait()
+
+    async def close(self) -> None:
+        self._closed.set()
+        self._task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await self._task
+        await super().close()
+
+
+class _TcpServer(_StreamTransport):
+    """``tcpin:``: one client at a time; a newly accepted client replaces the current one."""
+
+    def __init__(self, on_bytes: BytesHandler) -> None:
+        super().__init__()
+        self._on_bytes = on_bytes
+        self._server: asyncio.Server | None = None
+
+    def _accept(self) -> _Stream:
+        old = self._stream
+        if old is not None and old.transport is not None:
+            log.info("tcpin: new client replaces the current one")
+            old.transport.close()
+        self._stream = _Stream(self._on_bytes, self._lost)
+        return self._stream
+
+    async def start(self, host: str, port: int) -> None:
+        self._server = await asyncio.get_running_loop().create_server(self._accept, host, port)
+        name = self._server.sockets[0].getsockname()
+        self._local = (name[0], name[1])
+
+    async def close(self) -> None:
+        await super().close()
+        if self._server is not None:
+            self._server.close()
+            await self._server.wait_closed()
+
+
+class _Serial(_StreamTransport):
+    """A serial port through pyserial-asyncio-fast (imported only when used)."""
+
+    async def start(self, device: str, baudrate: int, on_bytes: BytesHandler) -> None:
+        try:
+            import serial_asyncio_fast
+        except ImportError as exc:  # pragma: no cover - a declared dependency
+            raise InputError("serial connections need the pyserial-asyncio-fast package") from exc
+        _, proto = await serial_asyncio_fast.create_serial_connection(
+            asyncio.get_running_loop(), lambda: _Stream(on_bytes, self._lost), device, baudrate=baudrate
+        )
+        self._stream = cast(_Stream, proto)
+
+
+async def open_transport(
+    spec: TransportSpec | str, on_bytes: BytesHandler, *, tcp_retry_s: float = 1.0
+) -> Transport:
+    """Open the transport described by ``spec`` (or a connection string); ``on_bytes`` gets data."""
+    if isinstance(spec, str):
+        spec = parse_url(spec)
+    loop = asyncio.get_running_loop()
+    if spec.kind in ("udpin", "udpout"):
+        if spec.kind == "udpin":
+            _, udp = await loop.create_datagram_endpoint(
+                lambda: _Udp(on_bytes, None), local_addr=(spec.host, spec.port)
+            )
+        else:
+            infos = await loop.getaddrinfo(spec.host, spec.port, type=socket.SOCK_DGRAM)
+            family, *_, addr = infos[0]
+            _, udp = await loop.create_datagram_endpoint(
+                lambda: _Udp(on_bytes, (str(addr[0]), int(addr[1]))), family=family
+            )
+        return udp
+    if spec.kind == "tcp":
+        return _TcpClient(spec.host, spec.port, on_bytes, tcp_retry_s)
+    if spec.kind == "tcpin":
+        server = _TcpServer(on_bytes)
+        await server.start(spec.host, spec.port)
+        return server
+    serial = _Serial()
+    await serial.start(spec.device, spec.baudrate, on_bytes)
+    return serial
