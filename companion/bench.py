@@ -1,0 +1,79 @@
+"""Benchmarks that print figures (median, p95, max; ratios against a same-process baseline).
+
+``companion bench planner``: a fixed, reproducible set of planning problems, taken from
+closed-loop simulations with seeded targets, each solved single-threaded by a planner built
+once. The baseline is the same problems solved cold (no warm start), in the same process.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from companion.config import Config
+from companion.planner import Planner, PlanRequest, PlanResult
+from companion.sim import simulate
+
+log = logging.getLogger(__name__)
+
+BENCH_TARGETS: tuple[tuple[float, float], ...] = (
+    (-25.0, 15.0), (30.0, 30.0), (-10.0, -32.0), (5.0, 20.0), (28.0, -12.0), (-33.0, -5.0),
+)
+
+
+def collect_requests(cfg: Config, targets: tuple[tuple[float, float], ...] = BENCH_TARGETS,
+                     seed: int = 7) -> list[PlanRequest]:
+    """The planning problems met in simulated missions (deterministic for cfg and seed)."""
+    planner = Planner(cfg)
+    captured: list[PlanRequest] = []
+    original = planner.plan
+
+    def recording(req: PlanRequest) -> PlanResult:
+        captured.append(req)
+        return original(req)
+
+    planner.plan = recording  # type: ignore[method-assign]  # capture the problems met in flight
+    for i, tgt in enumerate(targets):
+        simulate(cfg, tgt, seed + i, planner=planner)
+    return captured
+
+
+def _stats(values: list[float]) -> dict[str, float]:
+    a = np.asarray(values, dtype=float)
+    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)), "max": float(np.max(a))}
+
+
+def bench_planner(cfg: Config, progress: Callable[[int, int], None] | None = None) -> dict[str, object]:
+    """Solve every collected problem warm (as in flight) and cold (baseline); return figures."""
+    requests = collect_requests(cfg)
+    planner = Planner(cfg)
+    warm_ms: list[float] = []
+    cold_ms: list[float] = []
+    iters: list[int] = []
+    failures = 0
+    total = len(requests)
+    for i, req in enumerate(requests):
+        t0 = time.perf_counter()
+        res = planner.plan(req)
+        warm_ms.append((time.perf_counter() - t0) * 1e3)
+        iters.append(res.iterations)
+        failures += 0 if res.ok else 1
+        t0 = time.perf_counter()
+        planner.plan(dataclasses.replace(req, previous=None))
+        cold_ms.append((time.perf_counter() - t0) * 1e3)
+        if progress is not None:
+            progress(i + 1, total)
+    w = _stats(warm_ms)
+    c = _stats(cold_ms)
+    return {
+        "cases": total,
+        "median_ms": w["median"], "p95_ms": w["p95"], "max_ms": w["max"],
+        "median_iterations": float(np.median(iters)),
+        "failures": failures,
+        "baseline_cold": {"median_ms": c["median"], "p95_ms": c["p95"], "max_ms": c["max"]},
+        "ratio_median_warm_over_cold": w["median"] / c["median"],
+    }

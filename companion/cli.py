@@ -1,0 +1,160 @@
+"""The ``companion`` command line: ``sim``, ``bench`` (and, as they land, ``run``, ``demo``,
+``replay``, ``paper``).
+
+The CLI prints for people (progress, a summary) and writes machine-readable JSON where asked
+with ``--json``. Library modules only log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+from companion.config import Config, config_from_dict, load_config, replace_path
+from companion.errors import CompanionError, ConfigError
+
+log = logging.getLogger("companion")
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "default.yaml"
+
+
+def parse_pair(text: str) -> tuple[float, float]:
+    """``"N,E"`` -> (north_m, east_m)."""
+    try:
+        a, b = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected two numbers as N,E, got {text!r}") from None
+    return a, b
+
+
+def _load(path: str | None) -> Config:
+    if path is None:
+        return load_config(DEFAULT_CONFIG) if DEFAULT_CONFIG.exists() else config_from_dict({})
+    return load_config(path)
+
+
+def _write_json(path: str, data: Any) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(data, indent=2, default=float) + "\n", encoding="utf-8")
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from companion.sim import simulate
+
+    cfg = _load(args.config)
+    if args.sigma is not None:
+        cfg = replace_path(cfg, "measurement.sigma_m", args.sigma)
+    if args.no_fim:
+        cfg = replace_path(cfg, "planner.fim", False)
+    if args.faithful:
+        cfg = replace_path(cfg, "planner.faithful", True)
+    res = simulate(cfg, args.target, args.seed)
+    s = res.summary()
+    est = s["estimate"]
+    print(f"target        : ({args.target[0]:.2f}, {args.target[1]:.2f}) m")
+    if est is not None:
+        assert isinstance(est, dict)
+        print(f"estimate      : ({est['north_m']:.2f}, {est['east_m']:.2f}) m, "
+              f"1-sigma {est['sigma_m']:.3f} m")
+    state = "LOCALIZED" if res.localized else "NOT localized (t_max reached)"
+    print(f"result        : {state}")
+    print(f"t_f           : {res.time_s:.1f} s")
+    print(f"e_loc(t_f)    : {res.eloc_final_m:.3f} m")
+    print(f"e_loc(20 s)   : {res.eloc_20_m:.3f} m")
+    st = s["solve_time_ms"]
+    assert isinstance(st, dict)
+    print(f"replans       : {s['replans']} (failures {s['planner_failures']}), solve median "
+          f"{st['median']:.1f} ms, p95 {st['p95']:.1f} ms, max {st['max']:.1f} ms")
+    if args.json:
+        _write_json(args.json, s)
+    return 0 if res.localized else 1
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    if args.what == "planner":
+        from companion.bench import bench_planner
+
+        cfg = _load(args.config)
+
+        def progress(i: int, n: int) -> None:
+            print(f"\rsolving {i}/{n}", end="", file=sys.stderr, flush=True)
+
+        out = bench_planner(cfg, progress)
+        print(file=sys.stderr)
+        b = out["baseline_cold"]
+        assert isinstance(b, dict)
+        print(f"planner: {out['cases']} cases, median {out['median_ms']:.2f} ms, p95 {out['p95_ms']:.2f} ms, "
+              f"max {out['max_ms']:.2f} ms, median iterations {out['median_iterations']:.0f}, "
+              f"failures {out['failures']}")
+        print(f"baseline (cold start, same process): median {b['median_ms']:.2f} ms, "
+              f"p95 {b['p95_ms']:.2f} ms, "
+              f"max {b['max_ms']:.2f} ms; warm/cold median ratio {out['ratio_median_warm_over_cold']:.2f}")
+        if args.json:
+            _write_json(args.json, out)
+        return 0 if out["failures"] == 0 else 1
+    raise SystemExit(f"unknown benchmark {args.what!r}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="companion", description=__doc__.splitlines()[0])
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("sim", help="closed-loop simulation without MAVLink")
+    s.add_argument("--config", help="YAML config (default: configs/default.yaml)")
+    s.add_argument("--target", type=parse_pair, default=(-25.0, 15.0), help="true target N,E in metres")
+    s.add_argument("--sigma", type=float, help="range noise std dev (m), overrides the config")
+    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--no-fim", action="store_true", help="drop the FIM term from the cost")
+    s.add_argument("--faithful", action="store_true", help="the paper's cost as written")
+    s.add_argument("--json", help="write the result as JSON here")
+    s.set_defaults(func=cmd_sim)
+
+    b = sub.add_parser("bench", help="benchmarks that print figures")
+    b.add_argument("what", choices=["planner"])
+    b.add_argument("--config")
+    b.add_argument("--json")
+    b.set_defaults(func=cmd_bench)
+    return p
+
+
+_PAIR_OPTIONS = ("--target", "--home", "--target-latlon")
+
+
+def _join_negative_pairs(argv: list[str]) -> list[str]:
+    """Let ``--target -25,15`` through: argparse takes "-25,15" for an option otherwise."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a in _PAIR_OPTIONS and i + 1 < len(argv) and argv[i + 1].startswith("-") and "," in argv[i + 1]:
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(_join_negative_pairs(list(sys.argv[1:] if argv is None else argv)))
+    level = logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args))
+    except ConfigError as exc:
+        print(f"companion: config error: {exc}", file=sys.stderr)
+        return 2
+    except CompanionError as exc:
+        print(f"companion: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

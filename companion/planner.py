@@ -1,0 +1,352 @@
+"""The motion planner: paper Problem 2 as a CasADi NLP, built once and solved warm.
+
+Decision variables are the horizon T = t_f - t_i and the free control points c_2..c_m of a
+2-D Bernstein polynomial of order m (north, east). The boundary conditions (paper eq.
+boundaryconditions_disc) fix c_0 = p(t_i) and c_1 = c_0 + T v(t_i) / m, so they hold exactly
+and are not constraints. Everything that changes between replans (start state, estimate,
+its information, the density, obstacles, weights) is an NLP *parameter*; the symbolic
+problem and Ipopt's structures are built once at start-up (:class:`Planner`).
+
+Constraints (paper eq. feasandcoll_disc), all on degree-elevated control points (convex
+hull property): ||p'||^2 <= v_max^2, ||p''||^2 <= a_max^2, ||p - o_j||^2 >= (R_j + d_safe)^2,
+and the search-area box on c_2..c_m (the curve lies in the hull of its control points; c_0 is
+the current position and c_1 lies within T v / m of it). The first elevated speed coefficient
+equals ||v(t_i)||^2, a parameter, so it is not a constraint and the start speed is clamped
+below v_max.
+
+Cost. ``faithful`` mode is the paper's as written:
+    J = w1 T + w2 int ||p''||^2 - w3 ||f_mn(p(t_f))|| - w4 det I(p)
+with I the range FIM of the planned points about the current estimate.
+
+The default mode rescales each term to be O(1) near a typical optimum, so that no term
+dwarfs the others whatever the units and the mission phase:
+    J = w1 T / T_ref
+      + w2 int ||p''||^2 / (a_max^2 T_ref)
+      - w3 [log f_n(p_n(t_f)) + log f_e(p_e(t_f))] / 2         (joint density, log scale)
+      - w4 log det(I_prior + I_plan) / 2                        (D-optimal, posterior)
+      + w5 ||p(t_f) - p_hat||^2 / (2 (sigma_hat^2 + r_t^2))     (terminal pull to the estimate)
+with T_ref = r_t / v_max ... (see :data:`T_REF_S`). Using log det makes the information
+term scale-free (a doubling of information is worth the same whatever sigma), and adding
+the information already collected (I_prior = inverse of the estimator's covariance) makes
+the planner seek information where the estimate is still uncertain and stop caring once it
+is not. The terminal pull is needed because the Bernstein density's resolution is the
+domain width over its order (about 2 m with the paper's settings), coarser than r_t.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from companion import bernstein, density, fim
+from companion.bernstein import FloatArray
+from companion.config import Config
+from companion.trajectory import Trajectory
+
+log = logging.getLogger(__name__)
+
+T_REF_S = 10.0
+"""Reference time for the scaled cost: one unit of cost is worth this many seconds of flight."""
+
+_LOG_FLOOR = 1e-12
+_SPEED_MARGIN = 0.995
+
+
+@dataclass(frozen=True, slots=True)
+class PlanRequest:
+    """Everything one replan depends on, in local NED metres and seconds."""
+
+    t_start_s: float
+    position_ne_m: FloatArray
+    velocity_ne_m_s: FloatArray
+    estimate_ne_m: FloatArray
+    information: FloatArray  # 2x2 information matrix of the current estimate (inverse cov)
+    sigma_est_m: float
+    density_params: FloatArray  # (2, max_order) elevated PDF control points
+    altitude_m: float
+    previous: Trajectory | None = None
+    explore: bool = False  # fly to ``estimate_ne_m`` only (no FIM/density terms): first leg
+
+
+@dataclass(frozen=True, slots=True)
+class PlanResult:
+    trajectory: Trajectory
+    ok: bool
+    status: str
+    solve_time_s: float
+    iterations: int
+    cost: float
+    fallback: str = ""  # "", "previous" or "brake"
+    terms: dict[str, float] = field(default_factory=dict)
+
+
+class Planner:
+    """Paper Problem 2, parametric, built once. Not thread-safe: one solve at a time."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        pc = cfg.planner
+        self.m = pc.order
+        self.m_el = pc.elevated_order
+        self.k_fim = pc.fim_samples
+        self.max_order = cfg.density.max_order
+        area = cfg.area
+        margin = cfg.density.margin_m
+        self.domain_n = (area.north_min_m - margin, area.north_max_m + margin)
+        self.domain_e = (area.east_min_m - margin, area.east_max_m + margin)
+        self.faithful = pc.faithful
+        self.v_max = cfg.vehicle.max_speed_m_s
+        self.a_max = cfg.vehicle.max_accel_m_s2
+        self.n_obs = len(area.obstacles)
+        self._build()
+        self._prev_sol: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    # ------------------------------------------------------------------ build
+
+    def _build(self) -> None:
+        m, m_el, K = self.m, self.m_el, self.k_fim
+        cfg = self.cfg
+        T = ca.SX.sym("T")
+        free = ca.SX.sym("c", m - 1, 2)  # c_2..c_m
+        p0 = ca.SX.sym("p0", 1, 2)
+        v0 = ca.SX.sym("v0", 1, 2)
+        phat = ca.SX.sym("phat", 2)
+        info = ca.SX.sym("info", 3)  # prior information xx, xy, yy
+        sig2 = ca.SX.sym("sig2")  # sigma_est^2 + r_t^2
+        dens = ca.SX.sym("dens", 2, self.max_order)
+        alt = ca.SX.sym("alt")
+        w = ca.SX.sym("w", 5)
+        obs = ca.SX.sym("obs", max(self.n_obs, 1), 3)  # north, east, keep-out radius
+
+        c1 = p0 + v0 * T / m
+        cp = ca.vertcat(p0, c1, free)  # (m+1, 2)
+
+        e_v = bernstein.elevation_matrix(2 * (m - 1), m_el)
+        e_a = bernstein.elevation_matrix(2 * (m - 2), m_el)
+        e_d = bernstein.elevation_matrix(2 * m, m_el)
+        v2 = ca.mtimes(e_v.T, bernstein.speed_squared(cp, T))
+        a2 = ca.mtimes(e_a.T, bernstein.accel_squared(cp, T))
+
+        g = [v2[1:], a2]
+        lbg = [np.full(m_el, -np.inf), np.full(m_el + 1, -np.inf)]
+        ubg = [np.full(m_el, self.v_max**2), np.full(m_el + 1, self.a_max**2)]
+        for j in range(self.n_obs):
+            d2 = ca.mtimes(e_d.T, bernstein.distance_squared(cp, obs[j, :2]))
+            g.append(d2 - obs[j, 2] ** 2)
+            lbg.append(np.zeros(m_el + 1))
+            ubg.append(np.full(m_el + 1, np.inf))
+        # c_1 inside the area too (it moves with T); the box on c_2..c_m is a variable bound.
+        g.append(c1.T)
+        area = cfg.area
+        lbg.append(np.array([area.north_min_m, area.east_min_m]))
+        ubg.append(np.array([area.north_max_m, area.east_max_m]))
+
+        # --- cost terms
+        accel_int = bernstein.integral(bernstein.accel_squared(cp, T), 0.0, T)
+        end = cp[m, :]
+        fn = density.pdf_symbolic(dens[0, :].T, end[0], *self.domain_n)
+        fe = density.pdf_symbolic(dens[1, :].T, end[1], *self.domain_e)
+        taus = np.arange(1, K + 1) / K
+        samp = bernstein.basis(m, taus)  # (K, m+1)
+        pts = ca.mtimes(samp, cp)  # (K, 2)
+        h = self.cfg.measurement
+        if h.kind == "rss":
+            fmodel = fim.FimModel(kind="rss", sigma=h.rss.sigma_db,
+                                  path_loss_exponent=h.rss.path_loss_exponent)
+        else:
+            fmodel = fim.FimModel(kind="range", sigma=h.sigma_m)
+        ixx, ixy, iyy = fim.fim_entries(pts, phat, alt, fmodel)
+        n_meas = h.rate_hz * T / K  # measurements represented by each sample
+        if self.faithful:
+            fim_det = ixx * iyy - ixy * ixy
+            cost_terms = {
+                "time": w[0] * T,
+                "accel": w[1] * accel_int,
+                "density": -w[2] * ca.sqrt(fn**2 + fe**2 + 1e-12),
+                "fim": -w[3] * fim_det,
+            }
+        else:
+            jxx = info[0] + n_meas * ixx
+            jxy = info[1] + n_meas * ixy
+            jyy = info[2] + n_meas * iyy
+            logdet = ca.log(jxx * jyy - jxy * jxy + 1e-9)
+            dist2 = ca.sumsqr(end.T - phat)
+            cost_terms = {
+                "time": w[0] * T / T_REF_S,
+                "accel": w[1] * accel_int / (self.a_max**2 * T_REF_S),
+                "density": -w[2] * 0.5 * (ca.log(fn + _LOG_FLOOR) + ca.log(fe + _LOG_FLOOR)),
+                "fim": -w[3] * 0.5 * logdet,
+                "estimate": w[4] * dist2 / (2.0 * sig2),
+            }
+        f = sum(cost_terms.values())
+
+        x = ca.vertcat(T, ca.reshape(free, -1, 1))
+        p = ca.vertcat(ca.reshape(p0, -1, 1), ca.reshape(v0, -1, 1), phat, info, sig2,
+                       ca.reshape(dens, -1, 1), alt, w, ca.reshape(obs, -1, 1))
+        self._n_p = p.shape[0]
+        sc = cfg.planner.solver
+        opts: dict[str, Any] = {
+            "ipopt.print_level": sc.print_level,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": sc.max_iter,
+            "ipopt.tol": sc.tol,
+            "ipopt.acceptable_tol": max(sc.tol * 100, 1e-4),
+            "ipopt.acceptable_iter": 5,
+            "ipopt.max_wall_time": sc.max_wall_time_s,
+            "ipopt.mu_strategy": "adaptive",
+            "error_on_fail": False,
+        }
+        self._solver = ca.nlpsol("bernstein_planner", "ipopt", {"x": x, "p": p, "f": f, "g": ca.vertcat(*g)},
+                                 opts)
+        self._terms_fn = ca.Function("terms", [x, p], list(cost_terms.values()))
+        self._term_names = list(cost_terms)
+        self._lbg = np.concatenate(lbg)
+        self._ubg = np.concatenate(ubg)
+        lbx = [cfg.planner.min_horizon_s] + [area.north_min_m] * (m - 1) + [area.east_min_m] * (m - 1)
+        ubx = [cfg.planner.max_horizon_s] + [area.north_max_m] * (m - 1) + [area.east_max_m] * (m - 1)
+        self._lbx = np.array(lbx, dtype=float)
+        self._ubx = np.array(ubx, dtype=float)
+        wc = cfg.planner.weights
+        fim_w = wc.fim if cfg.planner.fim else 0.0
+        estimate_w = 0.0 if self.faithful else 1.0
+        self._weights = np.array([wc.time, wc.accel, wc.density, fim_w, estimate_w], dtype=float)
+        self._explore_weights = np.array([wc.time, wc.accel, 0.0, 0.0, 1.0], dtype=float)
+        obs_arr = np.array([[o.north_m, o.east_m, o.radius_m + area.safe_distance_m]
+                            for o in area.obstacles] or [[1e6, 1e6, 0.0]], dtype=float)
+        self._obs = obs_arr
+
+    # ------------------------------------------------------------------ solve
+
+    def _params(self, req: PlanRequest, v0: FloatArray) -> np.ndarray:
+        info = np.asarray(req.information, dtype=float)
+        r_t = self.cfg.termination.radius_m
+        return np.concatenate([
+            np.asarray(req.position_ne_m, float), v0, np.asarray(req.estimate_ne_m, float),
+            [info[0, 0], info[0, 1], info[1, 1]], [req.sigma_est_m**2 + r_t**2],
+            np.asarray(req.density_params, float).reshape(-1, order="F"), [req.altitude_m],
+            self._explore_weights if req.explore else self._weights, self._obs.reshape(-1, order="F"),
+        ])
+
+    def _clamp_start(self, req: PlanRequest) -> tuple[FloatArray, FloatArray]:
+        p0 = np.asarray(req.position_ne_m, dtype=float)
+        v0 = np.asarray(req.velocity_ne_m_s, dtype=float).copy()
+        speed = float(np.hypot(*v0))
+        limit = _SPEED_MARGIN * self.v_max
+        if speed > limit:
+            v0 *= limit / speed
+        area = self.cfg.area
+        p0 = np.array([np.clip(p0[0], area.north_min_m, area.north_max_m),
+                       np.clip(p0[1], area.east_min_m, area.east_max_m)])
+        return p0, v0
+
+    def _initial_guess(self, req: PlanRequest, p0: FloatArray, v0: FloatArray) -> tuple[np.ndarray, str]:
+        """Warm start from the rest of the previous plan, or a straight line to the estimate."""
+        m = self.m
+        pc = self.cfg.planner
+        prev = req.previous
+        if prev is not None and prev.t0_s <= req.t_start_s < prev.tf_s - 1e-3 and prev.order == m:
+            rest = prev.split_at(req.t_start_s)
+            end = rest.end
+            if not self.faithful and self._stale(end, req):
+                return self._line_guess(p0, v0, req), "reseed"
+            T0 = float(np.clip(rest.duration_s, pc.min_horizon_s, pc.max_horizon_s))
+            free = rest.control_points[2:]
+            return np.concatenate([[T0], free[:, 0], free[:, 1]]), "warm"
+        return self._line_guess(p0, v0, req), "cold"
+
+    def _stale(self, end: FloatArray, req: PlanRequest) -> bool:
+        """The warm start ends on a stale bump of the density (an axis far below its peak)."""
+        dp = np.asarray(req.density_params)
+        for axis, dom in ((0, self.domain_n), (1, self.domain_e)):
+            peak = float(np.max(dp[axis]))
+            if peak <= 0:
+                continue
+            val = float(density.pdf_symbolic(dp[axis], float(end[axis]), *dom))
+            if val < 0.25 * peak:
+                return True
+        return False
+
+    def _line_guess(self, p0: FloatArray, v0: FloatArray, req: PlanRequest) -> np.ndarray:
+        m = self.m
+        pc = self.cfg.planner
+        target = np.asarray(req.estimate_ne_m, dtype=float)
+        area = self.cfg.area
+        target = np.array([np.clip(target[0], area.north_min_m, area.north_max_m),
+                           np.clip(target[1], area.east_min_m, area.east_max_m)])
+        dist = float(np.hypot(*(target - p0)))
+        T0 = float(np.clip(dist / self.v_max * 1.3 + 2.0, pc.min_horizon_s, pc.max_horizon_s))
+        c1 = p0 + v0 * T0 / m
+        s = np.linspace(0.0, 1.0, m)[1:]
+        free = c1[None, :] + s[:, None] * (target - c1)[None, :]
+        return np.concatenate([[T0], free[:, 0], free[:, 1]])
+
+    def plan(self, req: PlanRequest) -> PlanResult:
+        """Solve one replan. Never raises for a solver failure; falls back and reports."""
+        p0, v0 = self._clamp_start(req)
+        try:
+            params = self._params(req, v0)
+            x0, mode = self._initial_guess(req, p0, v0)
+        except ValueError as exc:
+            return self._fallback(req, p0, v0, f"bad request: {exc}", 0.0, 0)
+        if not (np.all(np.isfinite(params)) and np.all(np.isfinite(x0))):
+            return self._fallback(req, p0, v0, "non-finite input", 0.0, 0)
+        x0 = np.clip(x0, self._lbx, self._ubx)
+        t0 = time.perf_counter()
+        sol = self._solver(x0=x0, p=params, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
+        elapsed = time.perf_counter() - t0
+        stats = self._solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        iters = int(stats.get("iter_count", -1))
+        x = np.asarray(sol["x"]).ravel()
+        ok = bool(stats.get("success", False)) or status == "Solved_To_Acceptable_Level"
+        if elapsed > self.cfg.planner.solver.max_wall_time_s:
+            ok = False
+            status = f"late ({elapsed * 1e3:.0f} ms)"
+        if not ok or not np.all(np.isfinite(x)):
+            log.warning("planner failed (%s, %s start, %d iterations); falling back", status, mode, iters)
+            return self._fallback(req, p0, v0, status, elapsed, iters)
+        traj = self._trajectory(x, p0, v0, req)
+        terms = [float(t) for t in self._terms_fn(x, params)]
+        return PlanResult(traj, True, status, elapsed, iters, float(sol["f"]),
+                          terms=dict(zip(self._term_names, terms, strict=True)))
+
+    def _trajectory(self, x: np.ndarray, p0: FloatArray, v0: FloatArray, req: PlanRequest) -> Trajectory:
+        m = self.m
+        T = float(x[0])
+        free = np.column_stack([x[1:m], x[m:2 * m - 1]])
+        c1 = p0 + v0 * T / m
+        cp = np.vstack([p0, c1, free])
+        return Trajectory(cp, req.t_start_s, req.t_start_s + T, -req.altitude_m)
+
+    def _fallback(self, req: PlanRequest, p0: FloatArray, v0: FloatArray, status: str,
+                  elapsed: float, iters: int) -> PlanResult:
+        prev = req.previous
+        if prev is not None and prev.t0_s <= req.t_start_s < prev.tf_s - 1e-3:
+            return PlanResult(prev.split_at(req.t_start_s), False, status, elapsed, iters, math.nan,
+                              fallback="previous")
+        return PlanResult(brake_trajectory(p0, v0, req.t_start_s, self.a_max, self.m, -req.altitude_m),
+                          False, status, elapsed, iters, math.nan, fallback="brake")
+
+
+def brake_trajectory(p0: FloatArray, v0: FloatArray, t_start_s: float, a_max: float, order: int,
+                     down_m: float) -> Trajectory:
+    """Brake from velocity v0 to a hover, within a_max (control points: p0, c1, c1, ..., c1).
+
+    Velocity control points are v0, 0, ..., 0 and acceleration ones -(m-1) v0 / T, 0, ...,
+    so T = max(1, (m-1)|v0| / a_max) respects the acceleration limit (convex hull).
+    """
+    p0 = np.asarray(p0, dtype=float)
+    v0 = np.asarray(v0, dtype=float)
+    if not (np.all(np.isfinite(p0)) and np.all(np.isfinite(v0))):
+        raise ValueError("cannot brake from a non-finite state")
+    T = max(1.0, (order - 1) * float(np.hypot(*v0)) / a_max)
+    c1 = p0 + v0 * T / order
+    cp = np.vstack([p0, np.repeat(c1[None, :], order, axis=0)])
+    return Trajectory(cp, t_start_s, t_start_s + T, down_m)
