@@ -115,7 +115,14 @@ def derivative(cp: Any, t0: float | Any = 0.0, tf: float | Any = 1.0) -> Any:
     if not (_is_casadi(t0) or _is_casadi(tf)):
         _check_interval(t0, tf)
     m = cp.shape[0] - 1
-    return (_derivative_matrix_unit(m).T @ cp) / (tf - t0)
+    if _is_casadi(cp):
+        return (_derivative_matrix_unit(m).T @ cp) / (tf - t0)
+    if m < 1:
+        raise ValueError(f"derivative needs order >= 1, got {m}")
+    # Numerically the same as D_m.T @ cp, but a BLAS product with fused multiply-adds turns
+    # m*c - m*c into the rounding error of m*c (e.g. -3e-16): equal control points must give
+    # an exactly zero derivative and non-decreasing ones a non-negative one (density.py).
+    return m * np.diff(np.asarray(cp, dtype=float), axis=0) / (tf - t0)
 
 
 @lru_cache(maxsize=256)

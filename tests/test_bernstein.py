@@ -152,6 +152,18 @@ def test_derivative_matrix_matches_bpoly_derivative(cp: np.ndarray, iv: tuple[fl
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * scale(cp) * m / (tf - t0))
 
 
+@given(st.lists(st.floats(0.0, 1.0), min_size=2, max_size=40), intervals())
+def test_derivative_of_monotone_control_points_is_nonnegative(steps: list[float],
+                                                              iv: tuple[float, float]) -> None:
+    # the density estimator relies on this: a non-decreasing CDF gives a density >= 0, and
+    # repeated control points (flat ECDF stretches, hover) give an exactly zero derivative
+    cp = np.cumsum(np.round(np.array(steps), 1)) / 3.0
+    d = bz.derivative(cp, *iv)
+    assert np.all(d >= 0.0)
+    assert np.all(d[np.diff(cp) == 0.0] == 0.0)
+    np.testing.assert_array_equal(bz.derivative(np.full((5, 2), 0.1), *iv), np.zeros((4, 2)))
+
+
 @given(control_points(min_order=1, max_order=8), intervals(), st.floats(0.05, 0.95))
 def test_derivative_matches_finite_differences(cp: np.ndarray, iv: tuple[float, float],
                                                frac: float) -> None:
