@@ -70,8 +70,10 @@ def axis_density(samples: FloatArray, lo_m: float, hi_m: float, order: int) -> A
         raise ValueError("samples must be non-empty and finite")
     nodes = lo_m + np.arange(order + 1) / order * (hi_m - lo_m)
     cdf_cp = ecdf(x, nodes)
-    # Samples outside the domain would break F(hi) = 1; clamp the ends so that F is a CDF
-    # of the mass inside the domain.
+    # Samples outside the domain would break F(lo) = 0 and F(hi) = 1; clamp both ends so that
+    # F is a CDF on the domain and the density integrates to one (samples below lo count in
+    # the first node interval, samples above hi in the last).
+    cdf_cp[0] = 0.0
     cdf_cp[-1] = 1.0
     pdf_cp = bernstein.derivative(cdf_cp, lo_m, hi_m)
     cdf_cp.setflags(write=False)
