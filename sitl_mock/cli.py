@@ -1,0 +1,197 @@
+"""`sitl-mock`: run the mock autopilot and beacon on a MAVLink link until interrupted."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from sitl_mock.config import BeaconConfig, BeaconKind, FaultConfig, Flavor, MockConfig, Window
+from sitl_mock.flavors import mode_by_name
+from sitl_mock.geo import GeoPoint, geodetic_to_ned
+from sitl_mock.runner import MockSitl
+from sitl_mock.stats import MockStats
+
+log = logging.getLogger("sitl_mock")
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} must be {n} comma-separated numbers") from None
+    if len(vals) != n or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"{what} must be {n} comma-separated finite numbers")
+    return vals
+
+
+def _window(text: str) -> Window:
+    a, b = _floats(text.replace(":", ","), 2, "window T0:T1")
+    try:
+        return Window(a, b)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _mode_change(text: str) -> tuple[float, str]:
+    t, sep, mode = text.partition(":")
+    try:
+        return float(t), mode.strip()
+    except ValueError:
+        raise argparse.ArgumentTypeError("--pilot-mode-change must be T:MODE") from None
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        return name.strip().upper(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError("--param must be NAME=VALUE") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sitl-mock", description=__doc__)
+    p.add_argument("--flavor", choices=[f.value for f in Flavor], default="px4")
+    p.add_argument("--connect", required=True,
+                   help="udpout:HOST:PORT | udpin:HOST:PORT | tcpin:HOST:PORT | tcp:HOST:PORT")
+    p.add_argument("--home", default="46.55,7.98,2000", help="LAT,LON,ALT_AMSL of home")
+    tg = p.add_mutually_exclusive_group()
+    tg.add_argument("--target", help="beacon position N,E (m, local NED from home)")
+    tg.add_argument("--target-latlon", help="beacon position LAT,LON")
+    p.add_argument("--beacon", choices=[k.value for k in BeaconKind] + ["none"], default="range")
+    p.add_argument("--sigma", type=float, default=None,
+                   help="beacon noise: m (range/distance_sensor, default 0.3) or dB (rss, 4)")
+    p.add_argument("--beacon-name", default="", help="NAMED_VALUE_FLOAT name override")
+    p.add_argument("--beacon-compid", type=int, default=158)
+    p.add_argument("--beacon-rate", type=float, default=2.0, help="Hz")
+    p.add_argument("--beacon-heartbeat", action="store_true", help="beacon sends HEARTBEAT")
+    p.add_argument("--rss-p0", type=float, default=-40.0, help="dBm at 1 m")
+    p.add_argument("--rss-n", type=float, default=2.0, help="path-loss exponent")
+    p.add_argument("--distance-sensor-id", type=int, default=1)
+    p.add_argument("--beacon-dropout", type=_window, action="append", default=[],
+                   metavar="T0:T1")
+    p.add_argument("--beacon-outliers", type=float, default=0.0, metavar="P")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--speedup", type=float, default=1.0)
+    p.add_argument("--ekf-delay", type=float, default=None,
+                   help="s until position is valid (default px4 1, ardupilot 3)")
+    p.add_argument("--max-speed", type=float, default=None, help="m/s horizontal")
+    p.add_argument("--max-accel", type=float, default=None, help="m/s^2 horizontal")
+    p.add_argument("--wind", default="0,0,0", help="N,E,D m/s")
+    p.add_argument("--pos-noise", type=float, default=0.0, help="reported position sigma (m)")
+    p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE")
+    p.add_argument("--loss", type=float, default=0.0, metavar="P")
+    p.add_argument("--latency-ms", type=float, default=0.0)
+    p.add_argument("--duplicate", type=float, default=0.0, metavar="P")
+    p.add_argument("--outage", type=_window, action="append", default=[], metavar="T0:T1")
+    p.add_argument("--gps-loss", type=_window, action="append", default=[], metavar="T0:T1")
+    p.add_argument("--pilot-mode-change", type=_mode_change, action="append", default=[],
+                   metavar="T:MODE")
+    p.add_argument("--reboot-at", type=float, action="append", default=[], metavar="T")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many sim s")
+    p.add_argument("--stats-json", type=Path, default=None, help="write stats here at exit")
+    p.add_argument("--log-level", default="WARNING")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> MockConfig:
+    flavor = Flavor(args.flavor)
+    lat, lon, alt = _floats(args.home, 3, "--home")
+    home = GeoPoint(lat, lon, alt)
+    target: tuple[float, float] = (18.0, -12.0)
+    if args.target:
+        n, e = _floats(args.target, 2, "--target")
+        target = (n, e)
+    elif args.target_latlon:
+        tlat, tlon = _floats(args.target_latlon, 2, "--target-latlon")
+        n, e, _ = geodetic_to_ned(home, GeoPoint(tlat, tlon, alt))
+        target = (n, e)
+    for _, mode in args.pilot_mode_change:
+        if mode_by_name(flavor, mode) is None:
+            raise ValueError(f"--pilot-mode-change: unknown {flavor.value} mode {mode!r}")
+    beacon = None
+    if args.beacon != "none":
+        kind = BeaconKind(args.beacon)
+        sigma = args.sigma if args.sigma is not None else (4.0 if kind is BeaconKind.RSS else 0.3)
+        beacon = BeaconConfig(kind=kind, component_id=args.beacon_compid, rate_hz=args.beacon_rate,
+                              sigma=sigma, name=args.beacon_name, rss_p0_dbm=args.rss_p0,
+                              rss_n=args.rss_n, distance_sensor_id=args.distance_sensor_id,
+                              send_heartbeat=args.beacon_heartbeat,
+                              dropouts=tuple(args.beacon_dropout),
+                              outlier_prob=args.beacon_outliers)
+    wn, we, wd = _floats(args.wind, 3, "--wind")
+    faults = FaultConfig(loss=args.loss, latency_s=args.latency_ms / 1000.0,
+                         duplicate=args.duplicate, outages=tuple(args.outage),
+                         gps_loss=tuple(args.gps_loss),
+                         pilot_mode_changes=tuple(args.pilot_mode_change),
+                         reboot_at_s=tuple(args.reboot_at))
+    return MockConfig(flavor=flavor, home=home, target_ned_m=target, seed=args.seed,
+                      speedup=args.speedup, ekf_delay_s=args.ekf_delay,
+                      max_speed_m_s=args.max_speed, max_accel_m_s2=args.max_accel,
+                      wind_ned_m_s=(wn, we, wd), pos_noise_m=args.pos_noise,
+                      params=dict(args.param), beacon=beacon, faults=faults)
+
+
+def write_stats(path: Path, stats: MockStats) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(stats.to_json_dict(), indent=2, allow_nan=False) + "\n")
+    tmp.replace(path)
+
+
+async def run(config: MockConfig, url: str, duration_s: float | None,
+              stats_path: Path | None) -> None:
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError):
+            loop.add_signal_handler(sig, stop.set)
+    sitl = MockSitl(config, url)
+    await sitl.start()
+    host, port = sitl.local_address
+    print(f"sitl-mock {config.flavor.value} {url} local {host}:{port} "
+          f"target N={config.target_ned_m[0]:.2f} E={config.target_ned_m[1]:.2f}", flush=True)
+    try:
+        if duration_s is None:
+            await stop.wait()
+        else:
+            waiter = asyncio.create_task(sitl.wait_sim_time(duration_s))
+            stopper = asyncio.create_task(stop.wait())
+            await asyncio.wait({waiter, stopper}, return_when=asyncio.FIRST_COMPLETED)
+            for t in (waiter, stopper):
+                t.cancel()
+    finally:
+        await sitl.stop()
+        if stats_path is not None:
+            write_stats(stats_path, sitl.stats())
+            print(f"stats written to {stats_path}", flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        config = config_from_args(args)
+    except ValueError as exc:
+        parser.error(str(exc))
+    try:
+        asyncio.run(run(config, args.connect, args.duration, args.stats_json))
+    except ValueError as exc:  # bad URL
+        print(f"sitl-mock: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"sitl-mock: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,126 @@
+"""The mock's configuration: one frozen value, built by the CLI or directly by tests."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+from sitl_mock.geo import GeoPoint
+
+
+class Flavor(Enum):
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+
+
+class BeaconKind(Enum):
+    RANGE = "range"
+    RSS = "rss"
+    DISTANCE_SENSOR = "distance_sensor"
+
+
+@dataclass(frozen=True, slots=True)
+class Window:
+    """A closed interval of simulated time [start_s, end_s]."""
+
+    start_s: float
+    end_s: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.start_s) and math.isfinite(self.end_s)):
+            raise ValueError("window bounds must be finite")
+        if self.end_s < self.start_s:
+            raise ValueError(f"window end {self.end_s} must be >= start {self.start_s}")
+
+    def contains(self, t_s: float) -> bool:
+        return self.start_s <= t_s <= self.end_s
+
+
+@dataclass(frozen=True, slots=True)
+class BeaconConfig:
+    kind: BeaconKind = BeaconKind.RANGE
+    component_id: int = 158
+    rate_hz: float = 2.0
+    sigma: float = 0.3  # metres for range / distance_sensor, dB for rss
+    name: str = ""  # NAMED_VALUE_FLOAT name; "" = BCN_RNG / BCN_RSS by kind
+    rss_p0_dbm: float = -40.0  # RSS at d0
+    rss_d0_m: float = 1.0
+    rss_n: float = 2.0  # path-loss exponent
+    distance_sensor_id: int = 1
+    send_heartbeat: bool = False  # the recorded beacon sends none
+    dropouts: tuple[Window, ...] = ()
+    outlier_prob: float = 0.0
+    outlier_min: float = 10.0  # range: metres added; rss: dB removed
+    outlier_max: float = 50.0
+
+    def __post_init__(self) -> None:
+        if len(self.effective_name) > 10:
+            raise ValueError("NAMED_VALUE_FLOAT name must be at most 10 characters")
+        if self.rate_hz <= 0:
+            raise ValueError("beacon rate_hz must be > 0")
+        if self.sigma < 0:
+            raise ValueError("beacon sigma must be >= 0")
+        if not 0.0 <= self.outlier_prob <= 1.0:
+            raise ValueError("outlier_prob must be in [0, 1]")
+
+    @property
+    def effective_name(self) -> str:
+        if self.name:
+            return self.name
+        return "BCN_RSS" if self.kind is BeaconKind.RSS else "BCN_RNG"
+
+
+@dataclass(frozen=True, slots=True)
+class FaultConfig:
+    """Fault injection. Times are simulated seconds since start."""
+
+    loss: float = 0.0  # probability each frame (either direction) is dropped
+    latency_s: float = 0.0  # added one-way delay, both directions
+    duplicate: float = 0.0  # probability an outgoing frame is sent twice
+    outages: tuple[Window, ...] = ()  # link down both ways
+    gps_loss: tuple[Window, ...] = ()
+    pilot_mode_changes: tuple[tuple[float, str], ...] = ()  # (t, mode name)
+    reboot_at_s: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        for name in ("loss", "duplicate"):
+            p = getattr(self, name)
+            if not 0.0 <= p <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {p}")
+        if self.latency_s < 0:
+            raise ValueError("latency must be >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class MockConfig:
+    flavor: Flavor = Flavor.PX4
+    home: GeoPoint = GeoPoint(46.55, 7.98, 2000.0)
+    target_ned_m: tuple[float, float] = (18.0, -12.0)
+    seed: int = 0
+    speedup: float = 1.0
+    physics_hz: float = 50.0
+    ekf_delay_s: float | None = None  # None: flavour default (PX4 1 s, ArduPilot 3 s)
+    max_speed_m_s: float | None = None  # None: the parameter table's default
+    max_accel_m_s2: float | None = None
+    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    pos_noise_m: float = 0.0  # sigma of reported position noise
+    params: dict[str, float] = field(default_factory=dict)  # initial parameter overrides
+    beacon: BeaconConfig | None = BeaconConfig()
+    faults: FaultConfig = FaultConfig()
+    system_id: int = 1
+    component_id: int = 1
+
+    def __post_init__(self) -> None:
+        if self.speedup <= 0 or not math.isfinite(self.speedup):
+            raise ValueError("speedup must be a positive number")
+        if self.physics_hz <= 0:
+            raise ValueError("physics_hz must be > 0")
+        if self.pos_noise_m < 0:
+            raise ValueError("pos_noise_m must be >= 0")
+
+    @property
+    def effective_ekf_delay_s(self) -> float:
+        if self.ekf_delay_s is not None:
+            return self.ekf_delay_s
+        return 1.0 if self.flavor is Flavor.PX4 else 3.0
