@@ -885,10 +885,11 @@ class MockAutopilot:
             return Reference(pos_ned_m=(math.nan, math.nan, self._alt_hold_z),
                              free_horizontal=True), limits
         if b is Behaviour.TAKEOFF:
-            assert self._takeoff_z is not None
-            if abs(p[2] - self._takeoff_z) < TAKEOFF_DONE_TOL_M:
+            z_to = self._takeoff_z
+            assert z_to is not None
+            if abs(p[2] - z_to) < TAKEOFF_DONE_TOL_M:
                 self._enter_mode(self._px4_mode("AUTO.LOITER"))
-                self._hold_pos = (p[0], p[1], self._takeoff_z)
+                self._hold_pos = (p[0], p[1], z_to)
                 return Reference.hold(self._hold_pos), limits
             tko = self.params.get("MPC_TKO_SPEED")
             return (Reference.hold((self._hold_pos[0], self._hold_pos[1], self._takeoff_z)),
