@@ -126,6 +126,8 @@ class SolverConfig:
     tol: float = num(1e-6, gt=0.0, lt=1.0)
     max_wall_time_s: float = num(1.0, gt=0.0, doc="a solve slower than this is a failure")
     print_level: int = num(0, ge=0, le=12)
+    ipopt: dict[str, str | float | int] = field(default_factory=dict)
+    """Extra Ipopt options passed through as ``ipopt.<name>`` (e.g. ``mu_strategy: monotone``)."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -273,6 +275,15 @@ def _coerce(tp: Any, value: Any, path: str, meta: Mapping[str, Any]) -> Any:
         if not isinstance(value, list | tuple):
             raise ConfigError(path, f"must be a list, got {type(value).__name__}")
         return tuple(_coerce(item_tp, v, f"{path}[{i}]", {}) for i, v in enumerate(value))
+    if origin is dict:
+        if not isinstance(value, Mapping):
+            raise ConfigError(path, f"must be a mapping, got {type(value).__name__}")
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str) or isinstance(v, bool) or not isinstance(v, str | int | float):
+                raise ConfigError(f"{path}.{k}", f"must be a string or a number, got {v!r}")
+            out[k] = v
+        return out
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return _build(tp, value, path)
     if tp is bool:

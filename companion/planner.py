@@ -203,6 +203,7 @@ class Planner:
             "ipopt.mu_strategy": "adaptive",
             "error_on_fail": False,
         }
+        opts.update({f"ipopt.{k}": v for k, v in sc.ipopt.items()})
         self._solver = ca.nlpsol("bernstein_planner", "ipopt", {"x": x, "p": p, "f": f, "g": ca.vertcat(*g)},
                                  opts)
         self._terms_fn = ca.Function("terms", [x, p], list(cost_terms.values()))

@@ -1,0 +1,30 @@
+# The two commands of a fresh machine (see README):
+#   make demo   - set up .venv if needed, then run the main job
+#   make test   - set up .venv if needed, then run the tests
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+OUT ?= out/demo
+
+.PHONY: demo test lint venv clean
+
+$(BIN)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $@
+
+venv: $(BIN)/.installed
+
+demo: $(BIN)/.installed
+	$(BIN)/companion sim --target -25,15 --sigma 0.1 --seed 1 --json $(OUT)/sim.json
+
+test: $(BIN)/.installed
+	$(BIN)/python -m pytest -q
+
+lint: $(BIN)/.installed
+	$(BIN)/ruff check companion sitl_mock tests benchmarks
+	$(BIN)/mypy companion sitl_mock
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache
