@@ -198,6 +198,11 @@ class Link:
         hb: Heartbeat | None = self._latest.get(Heartbeat)
         return hb
 
+    @property
+    def autopilot_id(self) -> tuple[int, int] | None:
+        """(system, component) of the autopilot, once its first HEARTBEAT has been seen."""
+        return self._autopilot_id
+
     def latest(self, cls: type[E]) -> E | None:
         """The latest event of type ``cls`` from the target system (beacon: from any system)."""
         value: E | None = self._latest.get(cls)

@@ -1,9 +1,10 @@
-"""A tiny fake autopilot on a real UDP socket, written with pymavlink only (not our endpoint).
+"""A tiny fake autopilot on a real UDP socket, written with pymavlink only (not our endpoint),
 
 It sends HEARTBEAT every ``period_s`` while ``heartbeat_on``; answers COMMAND_LONG from a script
 (``replies[command]``: one entry per attempt, ``None`` = stay silent, or a list of MAV_RESULTs sent
 in order, e.g. ``[IN_PROGRESS, ACCEPTED]``); serves PARAM_REQUEST_READ / PARAM_SET from
 ``params``; applies DO_SET_MODE / ARM so HEARTBEAT reflects them. It records what it received.
+``connected()`` opens a Link to it.
 """
 
 from __future__ import annotations
@@ -11,10 +12,14 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import struct
+from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from typing import Any, cast
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.mavlink.endpoint import Endpoint
+from companion.mavlink.link import Link
 
 Reply = list[int] | int | None
 
@@ -175,3 +180,19 @@ class FakeAutopilot(asyncio.DatagramProtocol):
         else:
             p.value = self.reject_param_values[name]
         self._send_param(name)
+
+
+T = 0.05  # the one time unit of these tests
+WAIT_S = 100 * T  # generous bound on anything that should happen "soon"
+
+
+@contextlib.asynccontextmanager
+async def connected(fake: FakeAutopilot, **kwargs: Any) -> AsyncIterator[Link]:
+    port = await fake.start()
+    try:
+        opts: dict[str, Any] = {"heartbeat_period_s": T, "link_timeout_s": 6 * T, **kwargs}
+        async with Link(Endpoint(), f"udpout:127.0.0.1:{port}", **opts) as link:
+            await link.wait_link_up(WAIT_S)
+            yield link
+    finally:
+        await fake.stop()

@@ -7,34 +7,18 @@ counts, states), never about how long it took.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 import pytest
-from fake_autopilot import FakeAutopilot, FakeParam
+from fake_autopilot import WAIT_S, FakeAutopilot, FakeParam, T, connected
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.errors import CommandRejected, CommandTimeout, LinkLost
 from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.events import CommandAck, LocalPosition, Setpoint
 from companion.mavlink.link import Link, LinkState, LinkStatus
-
-T = 0.05  # the one time unit of these tests
-WAIT_S = 100 * T  # generous bound on anything that should happen "soon"
-
-
-@contextlib.asynccontextmanager
-async def connected(fake: FakeAutopilot, **kwargs: Any) -> AsyncIterator[Link]:
-    port = await fake.start()
-    try:
-        opts: dict[str, Any] = {"heartbeat_period_s": T, "link_timeout_s": 6 * T, **kwargs}
-        async with Link(Endpoint(), f"udpout:127.0.0.1:{port}", **opts) as link:
-            await link.wait_link_up(WAIT_S)
-            yield link
-    finally:
-        await fake.stop()
 
 
 def run(body: Callable[[], Awaitable[None]]) -> None:
