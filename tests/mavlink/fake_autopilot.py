@@ -1,4 +1,4 @@
-"""A tiny fake autopilot on a real UDP socket, written with pymavlink only (not our endpoint),
+"""A tiny fake autopilot on a real UDP socket, written with pymavlink only (not our endpoint).
 
 It sends HEARTBEAT every ``period_s`` while ``heartbeat_on``; answers COMMAND_LONG from a script
 (``replies[command]``: one entry per attempt, ``None`` = stay silent, or a list of MAV_RESULTs sent
