@@ -56,7 +56,7 @@ def basis(m: int, t: ArrayLike, t0: float = 0.0, tf: float = 1.0) -> FloatArray:
     return _binomials(m) * tau[:, None] ** j * (1.0 - tau[:, None]) ** (m - j)
 
 
-def de_casteljau(cp: Any, tau: float) -> Any:
+def de_casteljau(cp: Any, tau: float | Any) -> Any:
     """Evaluate at normalised time ``tau`` in [0, 1] by de Casteljau's algorithm.
 
     Numerically stable (convex combinations only). ``cp`` may be a numpy array of shape

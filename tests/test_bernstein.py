@@ -9,6 +9,7 @@ against the numpy result.
 from __future__ import annotations
 
 from math import comb
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -334,34 +335,36 @@ def test_casadi_matches_numpy(seed: int) -> None:
     gs = ca.SX.sym("g", g.size)
 
     def num(fn: ca.Function, *args: object) -> np.ndarray:
-        return np.array(fn(*args).full()).squeeze()
+        out: Any = fn(*args)
+        return np.array(out.full()).squeeze()
 
-    close = {"rtol": 1e-12, "atol": 1e-10}
-    np.testing.assert_allclose(num(_f([c, s], bz.de_casteljau(c, s)), cp, tau),
-                               bz.de_casteljau(cp, tau), **close)
-    np.testing.assert_allclose(num(_f([c, h], bz.derivative(c, 0.0, h)), cp, horizon),
-                               bz.derivative(cp, 0.0, horizon), **close)
-    np.testing.assert_allclose(num(_f([c], bz.elevate(c, 2 * m + 3)), cp),
-                               bz.elevate(cp, 2 * m + 3), **close)
-    np.testing.assert_allclose(num(_f([c, gs], bz.product(c[:, 0], gs)), cp, g),
-                               bz.product_np(cp[:, 0], g), **close)
-    np.testing.assert_allclose(num(_f([c, h], bz.integral(c, 0.0, h)), cp, horizon),
-                               bz.integral(cp, 0.0, horizon), **close)
-    np.testing.assert_allclose(num(_f([c], bz.squared_norm(c)), cp), bz.squared_norm(cp), **close)
-    np.testing.assert_allclose(num(_f([c, h], bz.speed_squared(c, h)), cp, horizon),
-                               bz.speed_squared(cp, horizon), **close)
-    np.testing.assert_allclose(num(_f([c, h], bz.accel_squared(c, h)), cp, horizon),
-                               bz.accel_squared(cp, horizon), **close)
-    np.testing.assert_allclose(num(_f([c, z], bz.distance_squared(c, z)), cp, centre),
-                               bz.distance_squared(cp, centre), **close)
+    def near(got: np.ndarray, want: Any) -> None:
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-10)
+
+    near(num(_f([c, s], bz.de_casteljau(c, s)), cp, tau),
+         bz.de_casteljau(cp, tau))
+    near(num(_f([c, h], bz.derivative(c, 0.0, h)), cp, horizon),
+         bz.derivative(cp, 0.0, horizon))
+    near(num(_f([c], bz.elevate(c, 2 * m + 3)), cp),
+         bz.elevate(cp, 2 * m + 3))
+    near(num(_f([c, gs], bz.product(c[:, 0], gs)), cp, g),
+         bz.product_np(cp[:, 0], g))
+    near(num(_f([c, h], bz.integral(c, 0.0, h)), cp, horizon),
+         bz.integral(cp, 0.0, horizon))
+    near(num(_f([c], bz.squared_norm(c)), cp), bz.squared_norm(cp))
+    near(num(_f([c, h], bz.speed_squared(c, h)), cp, horizon),
+         bz.speed_squared(cp, horizon))
+    near(num(_f([c, h], bz.accel_squared(c, h)), cp, horizon),
+         bz.accel_squared(cp, horizon))
+    near(num(_f([c, z], bz.distance_squared(c, z)), cp, centre),
+         bz.distance_squared(cp, centre))
     # numeric centre with symbolic control points
-    np.testing.assert_allclose(num(_f([c], bz.distance_squared(c, centre)), cp),
-                               bz.distance_squared(cp, centre), **close)
+    near(num(_f([c], bz.distance_squared(c, centre)), cp),
+         bz.distance_squared(cp, centre))
     # constant sampling matrix times symbolic control points
     tk = np.linspace(0.0, horizon, 9)
     bmat = bz.basis(m, tk, 0.0, horizon)
-    np.testing.assert_allclose(num(_f([c], ca.mtimes(ca.DM(bmat), c)), cp),
-                               bz.evaluate(cp, tk, 0.0, horizon), **close)
+    near(num(_f([c], ca.mtimes(ca.DM(bmat), c)), cp), bz.evaluate(cp, tk, 0.0, horizon))
 
 
 # ------------------------------------------------------------------------------------------

@@ -66,7 +66,7 @@ def test_values_are_frozen_and_keyword_only() -> None:
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.planner = PlannerConfig()  # type: ignore[misc]
     with pytest.raises(TypeError):
-        VehicleConfig(2.0)  # type: ignore[misc]
+        VehicleConfig(2.0)  # type: ignore[call-arg]
 
 
 def test_as_dict_round_trip() -> None:
