@@ -275,3 +275,41 @@ def test_bundled_configs_load(name: str) -> None:
     cfg = load_config(path)
     assert isinstance(cfg, Config)
     assert math.isfinite(cfg.planner.max_horizon_s)
+
+
+# ------------------------------------------------------------------------------------------
+# Bugs in companion/config.py found by this suite (left red on purpose until fixed there)
+# ------------------------------------------------------------------------------------------
+
+
+def test_bug_replace_path_unknown_nested_key_names_full_path() -> None:
+    # _set_in raises with the remaining keys only: "bogus" instead of "planner.bogus"
+    with pytest.raises(ConfigError) as info:
+        replace_path(Config(), "planner.bogus", 1)
+    assert info.value.path == "planner.bogus"
+
+
+def test_bug_replace_path_through_a_scalar_is_a_config_error() -> None:
+    # _set_in does `keys[0] in d` on an int: TypeError instead of ConfigError
+    with pytest.raises(ConfigError) as info:
+        replace_path(Config(), "planner.order.x", 1)
+    assert info.value.path.startswith("planner.order")
+
+
+def test_bug_non_utf8_file_is_a_config_error(tmp_path: Path) -> None:
+    # read_text raises UnicodeDecodeError (not OSError), which escapes load_config
+    f = tmp_path / "latin1.yaml"
+    f.write_bytes("# r\xe9glage\nplanner: {order: 8}\n".encode("latin-1"))
+    with pytest.raises(ConfigError) as info:
+        load_config(f)
+    assert str(f) in str(info.value)
+
+
+def test_bug_duplicate_yaml_key_is_rejected(tmp_path: Path) -> None:
+    # PyYAML keeps the last duplicate silently: the first planner section is dropped whole
+    f = tmp_path / "dup.yaml"
+    f.write_text("planner:\n  order: 9\n  elevated_order: 40\nplanner:\n  fim: false\n",
+                 encoding="utf-8")
+    with pytest.raises(ConfigError) as info:
+        load_config(f)
+    assert "planner" in str(info.value)
