@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -193,13 +194,44 @@ def load_config(path: str | Path) -> Config:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError("", f"cannot read config file {p}: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError("", f"config file {p} is not UTF-8 text: {exc.reason} at byte {exc.start}") from exc
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_StrictLoader)  # a SafeLoader subclass
+    except _DuplicateKey as exc:
+        raise ConfigError(exc.path, f"duplicate key in {p} (line {exc.line})") from exc
     except yaml.YAMLError as exc:
         raise ConfigError("", f"{p}: not valid YAML: {exc}") from exc
     if data is None:
         data = {}
     return config_from_dict(data)
+
+
+class _DuplicateKey(yaml.YAMLError):
+    def __init__(self, path: str, line: int) -> None:
+        super().__init__(f"{path}: duplicate key (line {line})")
+        self.path = path
+        self.line = line
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """SafeLoader that rejects duplicate keys and reads ``1e-6`` as a number (YAML 1.2 style)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise _DuplicateKey(str(key), key_node.start_mark.line + 1)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+_StrictLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
 
 
 def config_from_dict(data: Any) -> Config:
@@ -209,7 +241,7 @@ def config_from_dict(data: Any) -> Config:
 
 def replace_path(cfg: Config, dotted: str, value: Any) -> Config:
     """A copy of ``cfg`` with one dotted key replaced, validated like a loaded value."""
-    return config_from_dict(_set_in(as_dict(cfg), dotted.split("."), value))
+    return config_from_dict(_set_in(as_dict(cfg), dotted.split("."), value, ""))
 
 
 def as_dict(obj: Any) -> Any:
@@ -221,11 +253,14 @@ def as_dict(obj: Any) -> Any:
     return obj
 
 
-def _set_in(d: dict[str, Any], keys: list[str], value: Any) -> dict[str, Any]:
+def _set_in(d: Any, keys: list[str], value: Any, prefix: str) -> dict[str, Any]:
+    if not isinstance(d, dict):
+        raise ConfigError(prefix, f"is not a section, cannot set {'.'.join(keys)} in it")
+    path = _join(prefix, keys[0])
     if keys[0] not in d:
-        raise ConfigError(".".join(keys), "unknown key")
+        raise ConfigError(path, "unknown key")
     out = dict(d)
-    out[keys[0]] = value if len(keys) == 1 else _set_in(out[keys[0]], keys[1:], value)
+    out[keys[0]] = value if len(keys) == 1 else _set_in(out[keys[0]], keys[1:], value, path)
     return out
 
 

@@ -26,7 +26,7 @@ class TrajectorySample:
     down_m: float
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, eq=False)
 class Trajectory:
     """Bernstein polynomial with control points ``(m+1, 2)`` (north, east) on ``[t0_s, tf_s]``.
 
