@@ -892,7 +892,7 @@ class MockAutopilot:
                 self._hold_pos = (p[0], p[1], z_to)
                 return Reference.hold(self._hold_pos), limits
             tko = self.params.get("MPC_TKO_SPEED")
-            return (Reference.hold((self._hold_pos[0], self._hold_pos[1], self._takeoff_z)),
+            return (Reference.hold((self._hold_pos[0], self._hold_pos[1], z_to)),
                     Limits(limits.max_speed_h_m_s, min(tko, limits.max_speed_up_m_s),
                            limits.max_speed_down_m_s, limits.max_accel_h_m_s2,
                            limits.max_accel_v_m_s2))
