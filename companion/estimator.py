@@ -21,27 +21,37 @@ Policies (documented here once, tested in tests/test_estimator.py):
   prior is never linearised on the wrong side of a mirror ambiguity; when the reservoir is full
   it is thinned to every other element and later arrivals are sub-sampled at the doubled stride
   (information from the ambiguous phase is dropped, never misplaced).
-- **Mirror ambiguity.** While not established, and every ``multistart_every`` accepted
-  measurements afterwards, the solve is multi-start: the current best and runner-up, their
-  mirrors across the principal axis of the sensor positions, and ``circle_samples`` points on
-  the horizontal range circle of the closest measurement. Each seed is refined by robust
-  Gauss–Newton; the best cost wins. If a distinct runner-up is within ``ambiguity_chi2`` of the
-  best cost, the estimate is flagged ``ambiguous``, carries the runner-up in
+- **Mirror ambiguity.** The solve is multi-start on each of the first
+  ``min_gating_measurements`` accepted measurements, every 5th while not established and every
+  ``multistart_every``-th afterwards (warm Gauss–Newton from the best, and the runner-up while
+  there is one, in between). Seeds: the current best and runner-up, their mirrors across the
+  principal axis of the sensor positions, and the lowest local minima among ``circle_samples``
+  points on the horizontal range circle of the closest measurement; each is screened with a few
+  Gauss–Newton iterations and the best three distinct ones are refined. A runner-up counts only
+  if it is *distinct*: farther than ``merge_distance_m`` and outside the best's local confidence
+  region (dᵀ I d > ``ambiguity_chi2``, I the information at the best). On every update the raw
+  mirror image of the best is also costed, since on a near-straight track it is often not a
+  local minimum of its own. If the runner-up's cost is within ``ambiguity_chi2`` (Δχ², default
+  9) of the best, the estimate is flagged ``ambiguous``, carries the runner-up in
   ``alternative_ne`` and its covariance is inflated by d dᵀ (d = runner-up − best), so that the
   1-σ ellipse reaches the mirror point and no covariance-bound check treats it as certain.
-- **First fix.** While the sensor positions span less than ``min_baseline_m`` (one measurement,
-  or hovering) the estimate is the centre of the sensor positions with covariance R̄²·I (R̄ the
-  mean horizontal range implied by the measurements): the target is somewhere on a circle of
-  radius R̄, and the estimate says so. It is flagged ambiguous and not converged.
+- **First fix.** While the sensor positions span less than ``min_baseline_m`` (one
+  measurement, or hovering), or the least-squares fix is less informative than that (1-σ radius
+  above R̄) and there is no prior yet, the estimate is the centre of the sensor positions with
+  covariance R̄²·I, R̄ the mean horizontal range implied by the measurements: the target is
+  somewhere on a circle of radius R̄, and the estimate says so. It is flagged ambiguous and not
+  converged.
 - **Gating.** Once established (not ambiguous, baseline wide enough, at least
   ``min_gating_measurements`` accepted), a measurement whose normalised innovation
   |ν|/√S exceeds ``gate_k`` (default 4) is rejected and counted, S = H P Hᵀ + σ². After
   ``max_consecutive_gated`` consecutive rejections the estimator assumes it, not the world, is
-  wrong: it accepts the measurement, drops "established" and re-runs the multi-start.
+  wrong: it takes those measurements back into the working set, drops the prior (linearised at
+  the suspect fix) and "established", and re-runs the multi-start (``lockout_recoveries``).
 - **Robust loss.** Huber on normalised residuals e = (z − h(x))/σ with threshold ``huber_k``
-  (IRLS weights w = min(1, k/|e|)); covariance P = (Jᵀ W J + Λ + I/max_range²)⁻¹ with J = H/σ.
-  The last term is a weak "within max range" prior that keeps P finite along unobservable
-  directions.
+  (IRLS weights w = min(1, k/|e|)); covariance P = (Jᵀ W J + Λ + I/max_range²)⁻¹ with J = H/σ,
+  i.e. (JᵀWJ)⁻¹σ² in the measurement's units. The last term is a weak "within max range" prior
+  that keeps P finite along unobservable directions. Gauss–Newton stops at a step below 1 % of
+  the current 1-σ radius.
 - **Invalid values** (NaN, inf, ≤ 0, beyond max range, implausible RSS, non-finite sensor
   position) are rejected and counted before anything else and never reach the solver.
 - **Determinism.** No randomness: the same measurement sequence gives bit-identical estimates.
