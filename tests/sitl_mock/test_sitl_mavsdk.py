@@ -1,0 +1,113 @@
+"""MAVSDK (the native `mavsdk` 4.x binding) drives the PX4-flavour mock over UDP.
+
+Like PX4 SITL, the mock sends to udpout 127.0.0.1:PORT and MAVSDK listens there (udpin).
+Note for MAVSDK users: `Offboard.set_position_ned()` sends the setpoint once; MAVSDK only
+streams it after `start()`. The mock (like the issue asks of PX4) wants > 2 Hz for ~1 s first,
+so the test calls set_position_ned() repeatedly before start().
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import AsyncIterator, Callable
+from typing import Any, TypeVar
+
+import pytest
+from sitl_support import free_port
+
+from sitl_mock import Flavor, MockConfig, MockSitl
+
+mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
+from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, PositionNedYaw  # noqa: E402
+from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
+
+pytestmark = [pytest.mark.mavsdk, pytest.mark.timeout(120)]
+
+SPEEDUP = 3.0
+T = TypeVar("T")
+
+
+async def first(gen: AsyncIterator[T], pred: Callable[[T], bool], timeout_s: float) -> T:
+    """The first item of a MAVSDK subscription that satisfies pred."""
+    async with asyncio.timeout(timeout_s):
+        async for item in gen:
+            if pred(item):
+                return item
+    raise AssertionError("subscription ended")  # pragma: no cover
+
+
+async def stream_setpoint(off: Any, sitl: MockSitl, sp: Any, sim_s: float) -> None:
+    """Call set_position_ned at ~10 Hz of simulated time for sim_s simulated seconds."""
+    end = sitl.sim_time_s + sim_s
+    while sitl.sim_time_s < end:
+        await off.set_position_ned(sp)
+        await asyncio.sleep(0.1 / SPEEDUP)
+
+
+async def _fly() -> None:
+    port = free_port()
+    config = MockConfig(flavor=Flavor.PX4, speedup=SPEEDUP, seed=1)
+    async with MockSitl(config, f"udpout:127.0.0.1:{port}") as sitl:
+        conf = mavsdk_asyncio.Configuration.create_with_component_type(
+            mavsdk_asyncio.ComponentType.GROUND_STATION)
+        async with mavsdk_asyncio.Mavsdk(conf) as mav:
+            await mav.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await mav.first_autopilot(timeout_s=10.0)
+            assert system is not None, "MAVSDK did not discover the mock autopilot"
+            tel, act = TelemetryAsync(system), ActionAsync(system)
+            off, par = OffboardAsync(system), ParamAsync(system)
+
+            await first(tel.subscribe_health(),
+                        lambda h: h.is_armable and h.is_local_position_ok
+                        and h.is_global_position_ok and h.is_home_position_ok, 20.0)
+            pos = await first(tel.subscribe_position(), lambda p: True, 5.0)
+            assert pos.latitude_deg == pytest.approx(46.55, abs=1e-6)
+            assert pos.longitude_deg == pytest.approx(7.98, abs=1e-6)
+            assert pos.absolute_altitude_m == pytest.approx(2000.0, abs=0.1)
+
+            # parameters through MAVSDK (PX4 bytewise int encoding)
+            assert await par.get_param_float("COM_OF_LOSS_T") == pytest.approx(1.0)
+            assert await par.get_param_int("COM_OBL_RC_ACT") == 0
+
+            await act.set_takeoff_altitude(10.0)
+            await act.arm()
+            await act.takeoff()
+            await first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD
+                        and sitl.autopilot.state.pos_ned_m[2] < -9.0, 30.0)
+            pv = await first(tel.subscribe_position_velocity_ned(), lambda p: True, 5.0)
+            assert pv.position.down_m == pytest.approx(-10.0, abs=0.4)
+            assert await tel.in_air()
+
+            # OFFBOARD without a prior stream is refused ...
+            await off.set_position_ned(PositionNedYaw(0.0, 0.0, -10.0, 0.0))
+            with pytest.raises(OffboardError):
+                await off.start()
+            # ... and accepted after > 2 Hz for about a second
+            await stream_setpoint(off, sitl, PositionNedYaw(0.0, 0.0, -10.0, 0.0), 1.5)
+            await off.start()
+            await first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 10.0)
+
+            await off.set_position_ned(PositionNedYaw(10.0, 5.0, -10.0, 0.0))
+            pv = await first(
+                tel.subscribe_position_velocity_ned(),
+                lambda p: math.hypot(p.position.north_m - 10.0, p.position.east_m - 5.0) < 0.3
+                and abs(p.velocity.north_m_s) < 0.2, 40.0)
+            assert pv.position.down_m == pytest.approx(-10.0, abs=0.3)
+            true = sitl.autopilot.state.pos_ned_m
+            assert math.hypot(true[0] - 10.0, true[1] - 5.0) < 0.5
+            assert sitl.autopilot.mode.name == "OFFBOARD"
+
+            stats = sitl.stats()
+            assert stats.setpoints_received > 20 and stats.setpoints_non_finite == 0
+            assert stats.commanded_position_bbox is not None
+            assert stats.commanded_position_bbox.max_ned_m[:2] == (10.0, 5.0)
+            # MAVSDK streams at 20 Hz real = 20 / SPEEDUP Hz simulated
+            assert stats.setpoint_gap.median_s == pytest.approx(0.05 * SPEEDUP, rel=0.3)
+            await off.stop()
+
+
+def test_mavsdk_arms_takes_off_and_flies_offboard_to_a_position() -> None:
+    asyncio.run(_fly())
