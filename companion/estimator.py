@@ -36,8 +36,7 @@ Policies (documented here once, tested in tests/test_estimator.py):
   ``alternative_ne`` and its covariance is inflated by d dᵀ (d = runner-up − best), so that the
   1-σ ellipse reaches the mirror point and no covariance-bound check treats it as certain.
 - **First fix.** While the sensor positions span less than ``min_baseline_m`` (one
-  measurement, or hovering), or the least-squares fix is less informative than that (1-σ radius
-  above R̄) and there is no prior yet, the estimate is the centre of the sensor positions with
+  measurement, or hovering) and there is no prior yet, the estimate is the centre of the sensor positions with
   covariance R̄²·I, R̄ the mean horizontal range implied by the measurements: the target is
   somewhere on a circle of radius R̄, and the estimate says so. It is flagged ambiguous and not
   converged.
@@ -574,6 +573,7 @@ class LeastSquaresEstimator:
         self._alt: _Candidate | None = None
         self._estimate: Estimate | None = None
         self._established = False
+        self._weak = False
         self._degenerate = True
         self._since_multistart = 0
         self._consecutive_gated = 0
@@ -806,14 +806,14 @@ class LeastSquaresEstimator:
             )
             if cost - best.cost < self.ambiguity_chi2:
                 self._alt = _Candidate(x=mirrored, cost=cost, info=best.info, converged=False)
-        # First-fix policy, second half: a fix less informative than "somewhere on the circle"
-        # (1-σ radius above the mean horizontal range) is replaced by the circle estimate.
-        self._degenerate = self._prior.count == 0 and math.sqrt(
+        # A fix that is poorly determined in one direction (collinear sensors with the target on
+        # their line: along-track known, cross-track not) is still published with its honest,
+        # elongated covariance: replacing it by the circle estimate would throw away the
+        # along-track information (e.g. that the target is behind the vehicle).
+        self._degenerate = False
+        self._weak = self._prior.count == 0 and math.sqrt(
             self._max_eig_cov(best.info)
         ) > self._mean_radius(sensors, z)
-        if self._degenerate:
-            self._circle_estimate(sensors, z, centre)
-            return
         self._publish()
 
     def _mean_radius(self, sensors: FloatArray, z: FloatArray) -> float:
@@ -929,7 +929,11 @@ class LeastSquaresEstimator:
             d = alt.x - best.x
             cov = cov + np.outer(d, d)  # 1-σ ellipse reaches the mirror point
             alternative = (float(alt.x[0]), float(alt.x[1]))
-        self._established = (not ambiguous) and self._accepted >= self.min_gating_measurements
+        # a weak fix (1-σ radius above the mean range) is published but not established: no
+        # gating, no prior folded at it, no EKF seeded from it
+        self._established = (
+            (not ambiguous) and (not self._weak) and self._accepted >= self.min_gating_measurements
+        )
         self._estimate = Estimate(
             north_m=float(best.x[0]),
             east_m=float(best.x[1]),

@@ -55,6 +55,7 @@ T_REF_S = 10.0
 """Reference time for the scaled cost: one unit of cost is worth this many seconds of flight."""
 
 _LOG_FLOOR = 1e-12
+FIM_MODE = "avar"
 _SPEED_MARGIN = 0.995
 
 
@@ -104,6 +105,7 @@ class Planner:
         self.v_max = cfg.vehicle.max_speed_m_s
         self.a_max = cfg.vehicle.max_accel_m_s2
         self.n_obs = len(area.obstacles)
+        self.var_goal = cfg.termination.max_sigma_m**2
         self._build()
         self._prev_sol: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
@@ -176,12 +178,14 @@ class Planner:
             jxy = info[1] + n_meas * ixy
             jyy = info[2] + n_meas * iyy
             logdet = ca.log(jxx * jyy - jxy * jxy + 1e-9)
+            # posterior variance (trace of the inverse), in units of the variance goal
+            var_ratio = (jxx + jyy) / (jxx * jyy - jxy * jxy + 1e-9) / self.var_goal
             dist2 = ca.sumsqr(end.T - phat)
             cost_terms = {
                 "time": w[0] * T / T_REF_S,
                 "accel": w[1] * accel_int / (self.a_max**2 * T_REF_S),
                 "density": -w[2] * 0.5 * (ca.log(fn + _LOG_FLOOR) + ca.log(fe + _LOG_FLOOR)),
-                "fim": -w[3] * 0.5 * logdet,
+                "fim": (w[3] * 0.5 * ca.log(1.0 + var_ratio)) if FIM_MODE == "avar" else -w[3] * 0.5 * logdet,
                 "estimate": w[4] * dist2 / (2.0 * sig2),
             }
         f = sum(cost_terms.values())

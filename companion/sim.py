@@ -144,35 +144,42 @@ def is_first_fix(est: Estimate) -> bool:
         and not est.converged
 
 
-def exploration_point(cfg: Config, pos: FloatArray, vel: FloatArray, est: Estimate) -> FloatArray:
-    """Where to fly while only a range circle is known: straight on if moving, else the point of
-    the circle towards the centre of the search area (north when already at the centre).
+def exploration_point(cfg: Config, pos: FloatArray, vel: FloatArray, est: Estimate,
+                      previous: Trajectory | None) -> FloatArray:
+    """Where to fly while only a range circle is known: the point of the circle straight on.
 
-    With a single range every point of the circle is equally likely, so any direction breaks
-    the symmetry as well as another; towards the centre keeps the first leg inside the area.
-    The NLP with only its time, smoothness and terminal terms would otherwise face a continuum of
-    equally good FIM optima (a rotationally symmetric problem) and converge slowly.
+    "Straight on" is the current velocity if moving, else the direction of the previous plan,
+    else towards the centre of the search area (north when already at the centre). With a
+    single range every point of the circle is equally likely, so any direction breaks the
+    symmetry as well as another, and keeping it avoids flying back and forth. The NLP with its
+    FIM term would otherwise face a rotationally symmetric problem (a continuum of optima).
     """
     a = cfg.area
-    centre = np.array([(a.north_min_m + a.north_max_m) / 2, (a.east_min_m + a.east_max_m) / 2])
+    p = np.asarray(pos, dtype=float)
     d = np.asarray(vel, dtype=float)
-    if float(np.hypot(*d)) < 0.1:
-        d = centre - np.asarray(pos, dtype=float)
+    if float(np.hypot(*d)) < 0.2 and previous is not None:
+        d = previous.end - previous.start
+    if float(np.hypot(*d)) < 0.2:
+        d = np.array([(a.north_min_m + a.north_max_m) / 2, (a.east_min_m + a.east_max_m) / 2]) - p
     n = float(np.hypot(*d))
     direction = d / n if n > 1.0 else np.array([1.0, 0.0])
     radius = float(np.sqrt(max(np.max(np.linalg.eigvalsh(np.asarray(est.cov))), 1.0)))
-    return np.asarray(pos, dtype=float) + direction * radius
+    return p + direction * radius
 
 
 def make_request(cfg: Config, planner: Planner, t_s: float, pos: FloatArray, vel: FloatArray,
                  est: Estimate, dens: density.Density2D, altitude_m: float,
                  previous: Trajectory | None) -> PlanRequest:
     explore = is_first_fix(est)
-    target = exploration_point(cfg, pos, vel, est) if explore else np.array([est.north_m, est.east_m])
+    if explore:
+        target = exploration_point(cfg, pos, vel, est, previous)
+    else:
+        target = np.array([est.north_m, est.east_m])
     return PlanRequest(
         t_start_s=t_s, position_ne_m=pos, velocity_ne_m_s=vel,
         estimate_ne_m=target, information=information_of(est),
-        sigma_est_m=float(est.sigma_m), density_params=dens.fixed_size_parameters(cfg.density.max_order),
+        sigma_est_m=0.0 if explore else float(est.sigma_m),
+        density_params=dens.fixed_size_parameters(cfg.density.max_order),
         altitude_m=altitude_m, previous=None if explore else previous, explore=explore)
 
 
