@@ -23,14 +23,18 @@ dwarfs the others whatever the units and the mission phase:
     J = w1 T / T_ref
       + w2 int ||p''||^2 / (a_max^2 T_ref)
       - w3 [log f_n(p_n(t_f)) + log f_e(p_e(t_f))] / 2         (joint density, log scale)
-      - w4 log det(I_prior + I_plan) / 2                        (D-optimal, posterior)
-      + w5 ||p(t_f) - p_hat||^2 / (2 (sigma_hat^2 + r_t^2))     (terminal pull to the estimate)
-with T_ref = r_t / v_max ... (see :data:`T_REF_S`). Using log det makes the information
-term scale-free (a doubling of information is worth the same whatever sigma), and adding
-the information already collected (I_prior = inverse of the estimator's covariance) makes
-the planner seek information where the estimate is still uncertain and stop caring once it
-is not. The terminal pull is needed because the Bernstein density's resolution is the
-domain width over its order (about 2 m with the paper's settings), coarser than r_t.
+      + w4 log(1 + tr((I_prior + I_plan)^-1) / sigma_goal^2) / 2  (posterior variance)
+      + w5 ||p(t_f) - p_hat||^2 / (2 (sigma_hat^2 + r_t^2))      (terminal pull to the estimate)
+with T_ref = :data:`T_REF_S`, sigma_goal = ``termination.max_sigma_m`` and I_plan the FIM of
+the planned points, each standing for rate * T / K measurements. The information term is the
+A-optimal criterion on the *posterior* (I_prior = inverse of the estimator's covariance): while
+the variance is far above the goal it behaves like a log (scale-free: halving the variance is
+worth the same whatever sigma, like log det), and once the variance is below the goal it
+saturates, so the planner stops trading flight time for information it does not need
+(with log det(I_prior + I_plan) the planner kept circling a well-localized target: more
+samples always add information). The terminal pull is needed because the Bernstein density's
+resolution is the domain width over its order (about 2 m with the paper's settings), coarser
+than r_t.
 """
 
 from __future__ import annotations
@@ -55,7 +59,6 @@ T_REF_S = 10.0
 """Reference time for the scaled cost: one unit of cost is worth this many seconds of flight."""
 
 _LOG_FLOOR = 1e-12
-FIM_MODE = "avar"
 _SPEED_MARGIN = 0.995
 
 
@@ -177,7 +180,6 @@ class Planner:
             jxx = info[0] + n_meas * ixx
             jxy = info[1] + n_meas * ixy
             jyy = info[2] + n_meas * iyy
-            logdet = ca.log(jxx * jyy - jxy * jxy + 1e-9)
             # posterior variance (trace of the inverse), in units of the variance goal
             var_ratio = (jxx + jyy) / (jxx * jyy - jxy * jxy + 1e-9) / self.var_goal
             dist2 = ca.sumsqr(end.T - phat)
@@ -185,7 +187,7 @@ class Planner:
                 "time": w[0] * T / T_REF_S,
                 "accel": w[1] * accel_int / (self.a_max**2 * T_REF_S),
                 "density": -w[2] * 0.5 * (ca.log(fn + _LOG_FLOOR) + ca.log(fe + _LOG_FLOOR)),
-                "fim": (w[3] * 0.5 * ca.log(1.0 + var_ratio)) if FIM_MODE == "avar" else -w[3] * 0.5 * logdet,
+                "fim": w[3] * 0.5 * ca.log(1.0 + var_ratio),
                 "estimate": w[4] * dist2 / (2.0 * sig2),
             }
         f = sum(cost_terms.values())
