@@ -14,6 +14,7 @@ Controller, per step (dt):
 Plant:
     a = a_cmd + c_d (w - v)                      (w: wind velocity)
     v += a dt ; p += v dt                        (semi-implicit Euler)
+    While the motors run, the new velocity is clipped to the speed limits (plus the wind speed).
     The ground (z >= 0) stops downward motion and, on contact, horizontal motion.
 """
 
@@ -141,6 +142,11 @@ def step(
             yaw = _wrap_pi(yaw + rate * dt_s)
     a = tuple(a_cmd[i] + cd * (wind_ned_m_s[i] - v[i]) for i in range(3))
     nv = [v[i] + a[i] * dt_s for i in range(3)]
+    if ref is not None:  # speed saturation (acceleration feed-forward cannot push past it)
+        wind_h = math.hypot(wind_ned_m_s[0], wind_ned_m_s[1])
+        nv[0], nv[1] = _clip_norm2(nv[0], nv[1], limits.max_speed_h_m_s + wind_h)
+        wz = abs(wind_ned_m_s[2])
+        nv[2] = min(max(nv[2], -limits.max_speed_up_m_s - wz), limits.max_speed_down_m_s + wz)
     np_ = [p[i] + nv[i] * dt_s for i in range(3)]
     if np_[2] >= 0.0:  # ground contact: no going below, no sliding
         np_[2] = 0.0

@@ -1,0 +1,99 @@
+"""The `sitl-mock` command line: a subprocess served to pymavlink, stats JSON on SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+from sitl_support import POS_VEL
+
+pytestmark = pytest.mark.timeout(60)
+M = mavutil.mavlink
+CMD = [sys.executable, "-m", "sitl_mock.cli"]
+
+
+@pytest.fixture
+def mock_proc(tmp_path: Path) -> Iterator[tuple[subprocess.Popen[str], int, Path]]:
+    stats = tmp_path / "stats.json"
+    proc = subprocess.Popen(
+        [*CMD, "--flavor", "ardupilot", "--connect", "tcpin:127.0.0.1:0", "--speedup", "5",
+         "--ekf-delay", "1", "--target", "12.5,-7", "--stats-json", str(stats)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert "local 127.0.0.1:" in line, line + (proc.stderr.read() if proc.stderr else "")
+        port = int(line.split("local 127.0.0.1:")[1].split()[0])
+        yield proc, port, stats
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(10)
+        for stream in (proc.stdout, proc.stderr):
+            if stream is not None:
+                stream.close()
+
+
+def test_cli_serves_pymavlink_and_writes_stats_on_sigterm(
+        mock_proc: tuple[subprocess.Popen[str], int, Path]) -> None:
+    proc, port, stats_path = mock_proc
+    conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=1,
+                                      source_component=191)
+    try:
+        assert conn.wait_heartbeat(timeout=5) is not None
+        for k in range(30):
+            conn.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID,
+                                    0, 0, M.MAV_STATE_ACTIVE)
+            conn.mav.set_position_target_local_ned_send(
+                0, 1, 1, M.MAV_FRAME_LOCAL_NED, POS_VEL, 1.0 * k, -3.0, -10.0, 1.5, 0.0, 0.0,
+                0.0, 0.0, 0.0, 0.0, 0.0)
+            time.sleep(0.02)
+        conn.mav.set_position_target_local_ned_send(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, POS_VEL, float("nan"), 0.0, -10.0, 0.0, 0.0, 0.0,
+            0.0, 0.0, 0.0, 0.0, 0.0)
+        time.sleep(0.3)
+    finally:
+        conn.close()
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(10) == 0
+    data = json.loads(stats_path.read_text())
+    assert data["format_version"] == 1 and data["flavor"] == "ardupilot"
+    assert data["target_ned_m"] == [12.5, -7.0, 0.0]
+    assert data["setpoints_received"] == 31 and data["setpoints_non_finite"] == 1
+    assert data["commanded_position_bbox"] == {"min_ned_m": [0.0, -3.0, -10.0],
+                                               "max_ned_m": [29.0, -3.0, -10.0]}
+    assert data["max_commanded_horizontal_speed_m_s"] == pytest.approx(1.5)
+    assert data["companion_heartbeats"] == 30
+    gap = data["companion_heartbeat_gap"]
+    assert gap["count"] == 29 and 0.05 < gap["median_s"] < 0.5  # ~20 ms real x speedup 5
+    assert data["type_masks"] == {str(POS_VEL): 31}
+
+
+def test_cli_duration_exits_by_itself(tmp_path: Path) -> None:
+    stats = tmp_path / "s.json"
+    out = subprocess.run([*CMD, "--connect", "udpin:127.0.0.1:0", "--speedup", "20",
+                          "--duration", "5", "--stats-json", str(stats), "--beacon", "rss"],
+                         check=False, capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(stats.read_text())["sim_time_s"] >= 5.0
+
+
+@pytest.mark.parametrize("args", [
+    ["--connect", "serial:/dev/ttyS0:57600"],
+    ["--connect", "udpin:127.0.0.1:0", "--target", "1,2,3"],
+    ["--connect", "udpin:127.0.0.1:0", "--loss", "1.5"],
+    ["--connect", "udpin:127.0.0.1:0", "--beacon-dropout", "5:2"],
+    ["--connect", "udpin:127.0.0.1:0", "--pilot-mode-change", "3:NOSUCHMODE"],
+    ["--connect", "udpin:127.0.0.1:0", "--param", "NOT_A_PARAM=1"],
+])
+def test_cli_rejects_bad_arguments(args: list[str]) -> None:
+    out = subprocess.run([*CMD, *args, "--duration", "0.1"], check=False, capture_output=True,
+                         text=True, timeout=30)
+    assert out.returncode == 2, (out.stdout, out.stderr)
