@@ -1,0 +1,146 @@
+"""The paper's three figures for one with/without-FIM pair of runs (PNG, matplotlib Agg).
+
+Fig. 1 path of the vehicle, Fig. 2 estimation error against time, Fig. 3 CDF (top row) and
+PDF (bottom row) of x and y at the last replan with the true target as a red vertical line.
+As in the paper, x is north and y is east; with FIM is drawn in blue, without in cyan.
+
+matplotlib is imported inside the functions (Agg backend), so importing this module costs
+nothing and no math module ever pulls matplotlib in.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from companion.paper import FigureRun
+
+COLORS = {"fim": "tab:blue", "nofim": "darkturquoise"}
+LABELS = {"fim": "with FIM", "nofim": "w/o FIM"}
+FIGURE_FILES = ("fig1_path.png", "fig2_error.png", "fig3_cdf_pdf.png")
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _order(pair: Mapping[str, FigureRun]) -> list[tuple[str, FigureRun]]:
+    return [(v, pair[v]) for v in ("fim", "nofim") if v in pair]
+
+
+def _outcome(r: FigureRun) -> str:
+    return f"localized at {r.t_f_s:.1f} s" if r.localized else f"not localized by {r.t_f_s:.0f} s"
+
+
+def plot_paths(pair: Mapping[str, FigureRun], path: Path, area: tuple[float, float, float, float]
+               | None = None) -> Path:
+    """Fig. 1: the path of each run, its start, its final estimate, the true target."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 6.0), constrained_layout=True)
+    try:
+        if area is not None:
+            n0, n1, e0, e1 = area
+            ax.plot([n0, n1, n1, n0, n0], [e0, e0, e1, e1, e0], color="0.6", lw=0.8, ls="--",
+                    label="search area")
+        target = None
+        for v, r in _order(pair):
+            p = np.asarray(r.path_ne_m)
+            ax.plot(p[:, 0], p[:, 1], color=COLORS[v], lw=1.6, label=f"{LABELS[v]} ({_outcome(r)})")
+            est = np.asarray(r.estimates_ne_m)[-1]
+            if np.all(np.isfinite(est)):
+                ax.plot(est[0], est[1], marker="x", color=COLORS[v], ms=10, mew=2, ls="none",
+                        label=f"final estimate, {LABELS[v]}")
+            target = r.target_ne_m
+        first = _order(pair)[0][1]
+        start = np.asarray(first.path_ne_m)[0]
+        ax.plot(start[0], start[1], marker="o", color="k", ms=7, ls="none", label="start")
+        if target is not None:
+            ax.plot(target[0], target[1], marker="*", color="red", ms=14, ls="none", label="true target")
+        ax.set_xlabel("x = north [m]")
+        ax.set_ylabel("y = east [m]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, alpha=0.3)
+        tn, te = first.target_ne_m
+        ax.set_title(f"Path of the vehicle (target at ({tn:g}, {te:g}) m, sigma = {first.sigma_m:.2f} m)",
+                     fontsize=10)
+        ax.legend(loc="best", fontsize=8)
+        fig.savefig(path, dpi=150)
+    finally:
+        plt.close(fig)
+    return path
+
+
+def plot_errors(pair: Mapping[str, FigureRun], path: Path) -> Path:
+    """Fig. 2: e_loc(t) = ||p* - p_hat(t)|| against time, log scale."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), constrained_layout=True)
+    try:
+        for v, r in _order(pair):
+            t = np.asarray(r.times_s)
+            e = np.asarray(r.errors_m)
+            ok = np.isfinite(e) & (e > 0)
+            ax.semilogy(t[ok], e[ok], color=COLORS[v], lw=1.4, label=f"{LABELS[v]} ({_outcome(r)})")
+        ax.axvline(20.0, color="0.4", ls=":", lw=1.0, label="t = 20 s")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(r"estimation error $e_{loc}(t)$ [m]")
+        ax.set_title("Estimation error over time", fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+        fig.savefig(path, dpi=150)
+    finally:
+        plt.close(fig)
+    return path
+
+
+def plot_densities(pair: Mapping[str, FigureRun], path: Path) -> Path:
+    """Fig. 3: CDF (top) and PDF (bottom) of x and y at the last replan; true target in red."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 2, figsize=(8.0, 6.0), constrained_layout=True)
+    try:
+        target = None
+        for v, r in _order(pair):
+            d = r.last_density
+            if d is None:
+                continue
+            target = r.target_ne_m
+            for col, (ax_d, name) in enumerate(((d.north, "x = north"), (d.east, "y = east"))):
+                z = np.linspace(ax_d.lo_m, ax_d.hi_m, 800)
+                lab = f"{LABELS[v]} (n = {d.n_estimates}, order {d.order}, t = {r.last_replan_s:.0f} s)"
+                axes[0, col].plot(z, ax_d.cdf(z), color=COLORS[v], lw=1.4, label=lab)
+                axes[1, col].plot(z, ax_d.pdf(z), color=COLORS[v], lw=1.4, label=lab)
+                axes[0, col].set_ylabel(f"CDF of {name.split()[0]} [-]")
+                axes[1, col].set_ylabel(f"PDF of {name.split()[0]} [1/m]")
+                axes[1, col].set_xlabel(f"{name} [m]")
+                axes[0, col].set_xlabel(f"{name} [m]")
+        for col in range(2):
+            for row in range(2):
+                ax = axes[row, col]
+                if target is not None:
+                    ax.axvline(target[col], color="red", lw=1.2, label="true target")
+                ax.grid(True, alpha=0.3)
+        axes[0, 0].legend(loc="upper left", fontsize=7)
+        fig.suptitle("Bernstein CDF (top) and PDF (bottom) of the target position at the last replan",
+                     fontsize=10)
+        fig.savefig(path, dpi=150)
+    finally:
+        plt.close(fig)
+    return path
+
+
+def write_figures(pair: Mapping[str, FigureRun], out_dir: Path,
+                  area: tuple[float, float, float, float] | None = None) -> list[Path]:
+    """The three figures into ``out_dir``; returns their paths."""
+    if not pair:
+        raise ValueError("no runs to plot")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    f1, f2, f3 = (out_dir / name for name in FIGURE_FILES)
+    return [plot_paths(pair, f1, area), plot_errors(pair, f2), plot_densities(pair, f3)]
