@@ -99,6 +99,26 @@ def cmd_bench(args: argparse.Namespace) -> int:
     raise SystemExit(f"unknown benchmark {args.what!r}")
 
 
+def cmd_paper(args: argparse.Namespace) -> int:
+    from companion.paper import run_command
+
+    return run_command(config=args.config, runs=args.runs, seed=args.seed, workers=args.workers,
+                       faithful=args.faithful, out=args.out)
+
+
+def _add_paper_parser(sub: Any) -> None:
+    """``companion paper``: the paper's Table I and figures (see companion/paper.py)."""
+    pp = sub.add_parser("paper", help="reproduce the paper's Table I and its three figures")
+    pp.add_argument("--config", help="YAML config (default: configs/paper.yaml)")
+    pp.add_argument("--runs", type=int, default=50, help="runs per row (default 50; the paper: 25)")
+    pp.add_argument("--seed", type=int, default=1, help="seed of the targets, sigmas and noise (>= 0)")
+    pp.add_argument("--workers", type=int, help="worker processes (default: os.cpu_count())")
+    pp.add_argument("--faithful", action="store_true",
+                    help="the paper's formulation as written (raw det FIM, norm of the marginals)")
+    pp.add_argument("--out", help="output directory (default out/paper, or out/paper_faithful)")
+    pp.set_defaults(func=cmd_paper)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="companion", description=__doc__.splitlines()[0])
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
@@ -119,6 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--config")
     b.add_argument("--json")
     b.set_defaults(func=cmd_bench)
+    _add_paper_parser(sub)
     return p
 
 
