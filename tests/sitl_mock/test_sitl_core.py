@@ -469,3 +469,28 @@ def test_pilot_mode_change_and_reboot_faults() -> None:
     hb = h.take("HEARTBEAT")
     assert h.ap.time_boot_ms < 1000  # restarted
     assert hb[-1].custom_mode == px4_custom_mode(4, 3) and not h.ap.armed
+
+
+def test_link_faults_loss_latency_outage() -> None:
+    lossy = Harness(MockConfig(flavor=Flavor.PX4, seed=4, beacon=None,
+                               faults=FaultConfig(loss=0.5)))
+    lossy.run(200.0)
+    n = len([m for m in lossy.take("HEARTBEAT")])
+    assert 70 < n < 130  # ~100 of 200
+
+    slow = Harness(MockConfig(flavor=Flavor.PX4, faults=FaultConfig(latency_s=0.2)))
+    slow.run(0.1)
+    slow.received = []
+    slow.send(slow.tx.command_long_encode(1, 1, 60000, 0, 0, 0, 0, 0, 0, 0, 0))
+    sent_t = slow.t
+    while not slow.of("COMMAND_ACK"):
+        slow.run(0.02)
+    assert slow.t - sent_t == pytest.approx(0.4, abs=0.05)  # 0.2 s each way
+
+    down = Harness(MockConfig(flavor=Flavor.PX4, faults=FaultConfig(outages=(Window(2, 5),))))
+    down.run(2.0)
+    down.take()
+    down.run(2.9)
+    assert not [m for m in down.take() if m.get_srcComponent() == 1]
+    down.run(2.0)
+    assert down.take("HEARTBEAT")

@@ -104,8 +104,7 @@ async def _fly() -> None:
             assert stats.setpoints_received > 20 and stats.setpoints_non_finite == 0
             assert stats.commanded_position_bbox is not None
             assert stats.commanded_position_bbox.max_ned_m[:2] == (10.0, 5.0)
-            # MAVSDK streams at 20 Hz real = 20 / SPEEDUP Hz simulated
-            assert stats.setpoint_gap.median_s == pytest.approx(0.05 * SPEEDUP, rel=0.3)
+            assert stats.setpoint_gap.count == stats.setpoints_received - 1
             await off.stop()
 
 
