@@ -22,6 +22,10 @@ A all runs share sigma, so a worker builds two; in scenario B the planner is reb
 run because the range noise sigma is built into the planner's FIM (an NLP constant, not a
 parameter) and the planner should know the sigma of the run it flies (~0.1 s per build).
 
+Figures. Drawn from one extra with/without pair flown to scenario B's target with scenario A's
+sigma (:data:`FIGURE_TARGET_NE_M`), like the paper's Figs. 1-3; its outcome is recorded in
+``run_info.json``, not in the table.
+
 Statistics per row (:func:`summarize`): ``mean_tf_s`` averages t_f over *all* runs, a run
 that is not localized counting as t_max (so it is a lower bound on the true mean if some runs
 fail; ``localized`` says how many did not). ``eloc20`` is the estimate's error at t = 20 s,
@@ -65,13 +69,18 @@ SCENARIO_B_TARGET_NE_M = (-25.0, 15.0)
 SIGMA_FLOOR_M = 0.01
 """Scenario B draws sigma ~ U(0, 1) m; a draw below this is raised to it (the model needs > 0)."""
 
-FIGURE_RUN = ("B", 0)
-"""The with/without pair drawn in the figures: scenario B (target (-25, 15) m), run 0."""
+FIGURE_TARGET_NE_M = (-25.0, 15.0)
+FIGURE_SIGMA_M = 0.1
+"""The with/without pair drawn in the figures, like the paper's Figs. 1-3: one mission to the
+target of scenario B with the noise of scenario A. It is flown apart from the table's runs
+(seeded from (seed, "figure")) so that the figures do not depend on one U(0, 1) draw of sigma."""
 
 OUTLIER_M = 5.0
 """An e_loc(20 s) above this counts as a 20-second outlier (typically the mirror branch)."""
 
 _SCENARIO_CODE = {"A": 0, "B": 1}
+_FIGURE_CODE = 2
+FIGURE_SCENARIO = "F"
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,6 +150,11 @@ class RunSpec:
     sim_seed: int
 
 
+def _sim_seed(seed: int, code: int, index: int) -> int:
+    """The simulation's noise seed of a run: a 64-bit draw from (seed, scenario, index)."""
+    return int(np.random.SeedSequence(seed, spawn_key=(code, index, 1)).generate_state(1, np.uint64)[0])
+
+
 def run_specs(cfg: Config, scenario: str, runs: int, seed: int) -> list[RunSpec]:
     """The runs of a scenario, each drawn from (seed, scenario, run index) only."""
     if scenario not in _SCENARIO_CODE:
@@ -159,9 +173,15 @@ def run_specs(cfg: Config, scenario: str, runs: int, seed: int) -> list[RunSpec]
         else:
             target = SCENARIO_B_TARGET_NE_M
             sigma = max(float(rng.uniform(0.0, 1.0)), SIGMA_FLOOR_M)
-        sim_seed = int(np.random.SeedSequence(seed, spawn_key=(code, i, 1)).generate_state(1, np.uint64)[0])
-        out.append(RunSpec(scenario, i, target, sigma, sim_seed))
+        out.append(RunSpec(scenario, i, target, sigma, _sim_seed(seed, code, i)))
     return out
+
+
+def figure_spec(seed: int) -> RunSpec:
+    """The run of the figures (both rows fly it): see :data:`FIGURE_TARGET_NE_M`."""
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    return RunSpec(FIGURE_SCENARIO, 0, FIGURE_TARGET_NE_M, FIGURE_SIGMA_M, _sim_seed(seed, _FIGURE_CODE, 0))
 
 
 def variant_config(base: Config, variant: str, *, faithful: bool) -> Config:
@@ -322,7 +342,8 @@ class PaperOutcome:
     workers: int
     records: tuple[RunRecord, ...]  # sorted by scenario, row, run index
     timings: tuple[RunTiming, ...]
-    figure_runs: dict[str, FigureRun]  # by variant, for FIGURE_RUN
+    figure_runs: dict[str, FigureRun]  # by variant: the figure pair (figure_spec)
+    figure_records: tuple[RunRecord, ...]
     results: dict[str, dict[str, dict[str, Any]]]  # results.json
     wall_s: float
     area_ne_m: tuple[float, float, float, float]  # north min, max, east min, max
@@ -354,20 +375,22 @@ def run_paper(base: Config, *, runs: int, seed: int, workers: int, faithful: boo
         raise ValueError(f"workers must be >= 1, got {workers}")
     variant_cfgs = {v: variant_config(base, v, faithful=faithful) for v in VARIANTS}
     specs = {s: run_specs(base, s, runs, seed) for s in SCENARIOS}
-    tasks = [Task(spec, v, (s, spec.index) == FIGURE_RUN)
-             for s in SCENARIOS for spec in specs[s] for v in VARIANTS]
+    tasks = [Task(spec, v, False) for s in SCENARIOS for spec in specs[s] for v in VARIANTS]
+    tasks += [Task(figure_spec(seed), v, True) for v in VARIANTS]
     t0 = time.perf_counter()
     outputs = _execute(tasks, variant_cfgs, workers, progress, mp_context)
     wall = time.perf_counter() - t0
-    order = {(s, v): k for k, (s, v) in enumerate((s, v) for s in SCENARIOS for v in VARIANTS)}
-    outputs.sort(key=lambda o: (order[(o[0].scenario, o[0].variant)], o[0].index))
-    records = tuple(o[0] for o in outputs)
-    timings = tuple(o[1] for o in outputs)
+    keys = [(s, v) for s in (*SCENARIOS, FIGURE_SCENARIO) for v in VARIANTS]
+    outputs.sort(key=lambda o: (keys.index((o[0].scenario, o[0].variant)), o[0].index))
+    table = [o for o in outputs if o[0].scenario != FIGURE_SCENARIO]
+    records = tuple(o[0] for o in table)
+    timings = tuple(o[1] for o in table)
     figs = {o[2].variant: o[2] for o in outputs if o[2] is not None}
+    fig_records = tuple(o[0] for o in outputs if o[0].scenario == FIGURE_SCENARIO)
     a = base.area
-    return PaperOutcome(runs, seed, faithful, workers, records, timings, figs, summarize_all(records), wall,
-                        (a.north_min_m, a.north_max_m, a.east_min_m, a.east_max_m),
-                        tuple(paper_deviations(base)))
+    area = (a.north_min_m, a.north_max_m, a.east_min_m, a.east_max_m)
+    return PaperOutcome(runs, seed, faithful, workers, records, timings, figs, fig_records,
+                        summarize_all(records), wall, area, tuple(paper_deviations(base)))
 
 
 Output = tuple[RunRecord, RunTiming, FigureRun | None]
@@ -554,6 +577,17 @@ def git_commit(repo: Path = PAPER_CONFIG.parent.parent) -> str | None:
     return rev + ("-dirty" if dirty else "")
 
 
+def _json_clean(x: Any) -> Any:
+    """NaN and infinities as null (JSON has neither)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _json_clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_json_clean(v) for v in x]
+    return x
+
+
 def _percentiles(x: Sequence[float], scale: float = 1.0) -> dict[str, float | None]:
     if not x:
         return {"median": None, "p95": None, "max": None}
@@ -589,13 +623,14 @@ def write_outputs(outcome: PaperOutcome, out_dir: Path, *, config_path: str | No
     info = {
         "runs_per_row": outcome.runs, "seed": outcome.seed, "faithful": outcome.faithful,
         "workers": outcome.workers, "wall_time_s": outcome.wall_s, "config": config_path,
-        "commit": git_commit(), "sigma_floor_m": SIGMA_FLOOR_M, "figure_run": list(FIGURE_RUN),
+        "commit": git_commit(), "sigma_floor_m": SIGMA_FLOOR_M,
+        "figure_pair": [asdict(r) for r in outcome.figure_records],
         "config_deviations_from_paper": list(outcome.config_warnings), "timing": timing,
         "checks": [{"claim": c, "holds": ok} for c, ok in check_claims(outcome.results)]
         if not outcome.faithful and set(outcome.results) == set(SCENARIOS) else [],
     }
     info_path = out_dir / "run_info.json"
-    info_path.write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+    info_path.write_text(json.dumps(_json_clean(info), indent=2, allow_nan=False) + "\n", encoding="utf-8")
     written.append(info_path)
     if figures and len(outcome.figure_runs) == len(VARIANTS):
         from companion.paper_figures import write_figures

@@ -47,10 +47,6 @@ def plot_paths(pair: Mapping[str, FigureRun], path: Path, area: tuple[float, flo
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 6.0), constrained_layout=True)
     try:
-        if area is not None:
-            n0, n1, e0, e1 = area
-            ax.plot([n0, n1, n1, n0, n0], [e0, e0, e1, e1, e0], color="0.6", lw=0.8, ls="--",
-                    label="search area")
         target = None
         for v, r in _order(pair):
             p = np.asarray(r.path_ne_m)
@@ -67,7 +63,19 @@ def plot_paths(pair: Mapping[str, FigureRun], path: Path, area: tuple[float, flo
             ax.plot(target[0], target[1], marker="*", color="red", ms=14, ls="none", label="true target")
         ax.set_xlabel("x = north [m]")
         ax.set_ylabel("y = east [m]")
-        ax.set_aspect("equal", adjustable="datalim")
+        pts = np.vstack([np.asarray(r.path_ne_m) for _, r in _order(pair)]
+                        + ([np.asarray([target])] if target is not None else []))
+        centre = (pts.min(axis=0) + pts.max(axis=0)) / 2
+        half = float(np.max(pts.max(axis=0) - pts.min(axis=0))) / 2 + 5.0  # square view, 5 m margin
+        ax.set_xlim(centre[0] - half, centre[0] + half)
+        ax.set_ylim(centre[1] - half, centre[1] + half)
+        ax.set_aspect("equal", adjustable="box")
+        if area is not None:
+            n0, n1, e0, e1 = area
+            x0, x1, y0, y1 = centre[0] - half, centre[0] + half, centre[1] - half, centre[1] + half
+            if any(x0 < x < x1 for x in (n0, n1)) or any(y0 < y < y1 for y in (e0, e1)):  # an edge in view
+                ax.plot([n0, n1, n1, n0, n0], [e0, e0, e1, e1, e0], color="0.6", lw=0.8, ls="--",
+                        label="search area boundary")
         ax.grid(True, alpha=0.3)
         tn, te = first.target_ne_m
         ax.set_title(f"Path of the vehicle (target at ({tn:g}, {te:g}) m, sigma = {first.sigma_m:.2f} m)",
@@ -127,7 +135,8 @@ def plot_densities(pair: Mapping[str, FigureRun], path: Path) -> Path:
                 if target is not None:
                     ax.axvline(target[col], color="red", lw=1.2, label="true target")
                 ax.grid(True, alpha=0.3)
-        axes[0, 0].legend(loc="upper left", fontsize=7)
+        handles, labels = axes[1, 0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="outside lower center", ncols=3, fontsize=8)
         fig.suptitle("Bernstein CDF (top) and PDF (bottom) of the target position at the last replan",
                      fontsize=10)
         fig.savefig(path, dpi=150)

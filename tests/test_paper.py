@@ -206,15 +206,22 @@ def test_figures_written(written: tuple[Path, Path]) -> None:
     assert not (written[1] / FIGURE_FILES[0]).exists()
 
 
-def test_figure_pair_is_scenario_b_run_0(outcomes: tuple[paper.PaperOutcome, paper.PaperOutcome]) -> None:
+def test_figure_pair(outcomes: tuple[paper.PaperOutcome, paper.PaperOutcome],
+                     written: tuple[Path, Path]) -> None:
     one = outcomes[0]
     assert set(one.figure_runs) == {"fim", "nofim"}
-    for v, fr in one.figure_runs.items():
-        rec = next(r for r in one.records if (r.scenario, r.variant, r.index) == ("B", v, 0))
-        assert fr.target_ne_m == (rec.target_north_m, rec.target_east_m)
+    assert [r.variant for r in one.figure_records] == ["nofim", "fim"]
+    assert outcomes[1].figure_records == one.figure_records
+    for rec in one.figure_records:
+        fr = one.figure_runs[rec.variant]
+        assert (rec.target_north_m, rec.target_east_m) == fr.target_ne_m == paper.FIGURE_TARGET_NE_M
+        assert rec.sigma_m == fr.sigma_m == paper.FIGURE_SIGMA_M
         assert fr.t_f_s == rec.t_f_s
         assert fr.path_ne_m.shape == (fr.times_s.size, 2)
         assert fr.last_density is not None
+    assert all(r.scenario in ("A", "B") for r in one.records)  # the pair is not in the table
+    info = json.loads((written[0] / "run_info.json").read_text(encoding="utf-8"))
+    assert [r["variant"] for r in info["figure_pair"]] == ["nofim", "fim"]
 
 
 def test_table_prints_ours_beside_the_papers(outcomes: tuple[paper.PaperOutcome, paper.PaperOutcome]) -> None:
