@@ -119,6 +119,57 @@ def _add_paper_parser(sub: Any) -> None:
     pp.set_defaults(func=cmd_paper)
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    from companion.replay import EstimatePoint, replay_tlog
+
+    cfg = _load(args.config)
+    next_line = [0.0]
+
+    def progress(e: EstimatePoint) -> None:
+        if e.time_s >= next_line[0]:
+            print(f"t {e.time_s:7.1f} s  estimate ({e.north_m:8.2f}, {e.east_m:8.2f}) m  "
+                  f"1-sigma {e.sigma_m:7.3f} m  n {e.n_measurements}")
+            next_line[0] = e.time_s + args.every
+
+    res = replay_tlog(args.log, cfg, plan=args.plan, progress=progress)
+    m = res.measurements
+    print(f"log           : {res.path}, {res.duration_s:.1f} s, {res.records} records")
+    print(f"frames        : {res.frames} good, {res.bad_frames} bad, {res.unknown_frames} unknown, "
+          f"{res.invalid_values} invalid values")
+    print(f"measurements  : {m.received} received, {m.accepted} accepted, {m.rejected} rejected "
+          f"({m.rejected_gated} gated, {m.rejected_invalid} invalid), {m.unpaired} unpaired")
+    fe = res.final_estimate
+    if fe is None:
+        print("estimate      : none")
+    else:
+        state = "converged" if fe.converged else "not converged"
+        print(f"estimate      : ({fe.north_m:.2f}, {fe.east_m:.2f}) m, 1-sigma {fe.sigma_m:.3f} m, "
+              f"{state}{', ambiguous' if fe.ambiguous else ''}")
+    if args.plan:
+        pl = res.summary().get("planner")
+        if pl is None:
+            print("planner       : no replan (no estimate)")
+        else:
+            st = pl["solve_time_ms"]
+            print(f"planner       : {pl['replans']} replans (failures {pl['failures']}), median "
+                  f"{pl['iterations_median']:.0f} iterations, solve median {st['median']:.1f} ms, "
+                  f"max {st['max']:.1f} ms")
+    if args.json:
+        _write_json(args.json, res.to_dict())
+    return 0 if fe is not None else 1
+
+
+def _add_replay_parser(sub: Any) -> None:
+    """``companion replay``: a tlog through the endpoint, track and estimator (companion/replay.py)."""
+    rp = sub.add_parser("replay", help="replay a tlog through the estimator (and planner)")
+    rp.add_argument("log", help="the .tlog file")
+    rp.add_argument("--config", help="YAML config (default: configs/default.yaml)")
+    rp.add_argument("--json", help="write the result (figures and tracks) as JSON here")
+    rp.add_argument("--plan", action="store_true", help="also run the planner every replan period")
+    rp.add_argument("--every", type=float, default=5.0, help="seconds of log time between lines")
+    rp.set_defaults(func=cmd_replay)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="companion", description=__doc__.splitlines()[0])
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
@@ -140,6 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json")
     b.set_defaults(func=cmd_bench)
     _add_paper_parser(sub)
+    _add_replay_parser(sub)
     return p
 
 
