@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.cli import main
 from companion.config import Config, load_config, replace_path
 from companion.errors import InputError
 from companion.mavlink.endpoint import Endpoint
@@ -347,3 +348,29 @@ def test_planner_runs_on_a_slice_without_nan(tmp_path: Path) -> None:
     summary = res.summary()["planner"]
     assert summary["replans"] == len(res.replans)
     assert summary["failures"] == sum(not r.ok for r in res.replans)
+
+
+# --------------------------------------------------------------------------------------------
+# CLI
+# --------------------------------------------------------------------------------------------
+
+
+def test_cli_replay_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "replay.json"
+    assert main(["replay", str(ARDUPILOT), "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "estimate" in text and "-14." in text
+    got = json.loads(out.read_text(encoding="utf-8"))
+    for key in ("frames", "bad_frames", "unknown_frames", "measurements", "final_estimate",
+                "estimate_track", "position_track"):  # fmt: skip
+        assert key in got
+    res = replayed(ARDUPILOT)
+    assert (got["frames"], got["bad_frames"], got["unknown_frames"]) == (38_720, 0, 0)
+    fe = got["final_estimate"]
+    assert res.final_estimate is not None
+    assert (fe["north_m"], fe["east_m"], fe["sigma_m"]) == (
+        res.final_estimate.north_m, res.final_estimate.east_m, res.final_estimate.sigma_m)
+    assert fe["cov"] == [list(r) for r in res.final_estimate.cov]
+    assert got["measurements"]["accepted"] == res.measurements.accepted
+    assert got["measurements"]["unpaired"] == 0
+    assert len(got["estimate_track"]) == len(res.estimates)
