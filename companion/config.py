@@ -171,6 +171,76 @@ class SimConfig:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class LinkConfig:
+    """How the companion reaches the autopilot (pymavlink's connection forms)."""
+
+    url: str = "udpin:0.0.0.0:14540"
+    flavour: Literal["auto", "px4", "ardupilot"] = "auto"
+    system_id: int = num(1, ge=1, le=255, doc="our system id (the vehicle's)")
+    component_id: int = num(191, ge=1, le=255, doc="MAV_COMP_ID_ONBOARD_COMPUTER")
+    target_system: int = num(1, ge=1, le=255)
+    target_component: int = num(1, ge=0, le=255)
+    heartbeat_timeout_s: float = num(3.0, gt=0.0, le=60.0, doc="no autopilot HEARTBEAT -> link lost")
+    command_timeout_s: float = num(1.0, gt=0.0, le=30.0)
+    command_retries: int = num(3, ge=0, le=20)
+    connect_timeout_s: float = num(60.0, gt=0.0, doc="give up if no autopilot within this")
+
+    def _check(self) -> list[tuple[str, str]]:
+        from companion.mavlink.transport import parse_url
+
+        try:
+            parse_url(self.url)
+        except ValueError as exc:
+            return [("url", str(exc))]
+        return []
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class BeaconConfig:
+    """Where beacon measurements come from (DESIGN.md, MAVLink conventions)."""
+
+    source: Literal["named_value_float", "distance_sensor"] = "named_value_float"
+    range_name: str = "BCN_RNG"
+    rss_name: str = "BCN_RSS"
+    component: int | None = None
+    sensor_id: int = num(0, ge=0, le=255)
+    silence_timeout_s: float = num(10.0, gt=0.0, doc="no measurement for this long -> hold")
+
+    def _check(self) -> list[tuple[str, str]]:
+        out = []
+        for key in ("range_name", "rss_name"):
+            v = getattr(self, key)
+            if not 0 < len(v) <= 10:
+                out.append((key, f"must be 1 to 10 characters (NAMED_VALUE_FLOAT.name), got {v!r}"))
+        if self.component is not None and not 1 <= self.component <= 255:
+            out.append(("component", f"must be a component id 1..255 or null, got {self.component}"))
+        return out
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MissionConfig:
+    """What the companion does with the vehicle."""
+
+    auto_takeoff: bool = False
+    on_localized: Literal["hover", "land", "rtl"] = "hover"
+    on_timeout: Literal["hover", "land", "rtl"] = "rtl"
+    reengage: bool = False
+    setpoint_rate_hz: float = num(20.0, ge=10.0, le=100.0, doc="PX4 needs > 2 Hz; >= 10 Hz here")
+    prestream_s: float = num(1.5, ge=1.0, le=10.0, doc="setpoints streamed before OFFBOARD")
+    plan_lead_s: float = num(0.3, gt=0.0, le=5.0, doc="a plan takes over this long after its solve starts")
+    late_solve_s: float = num(1.0, gt=0.0, le=10.0, doc="a solve longer than this is a failure")
+    max_planner_failures: int = num(3, ge=1, le=100, doc="consecutive failures -> hold")
+    max_tracking_error_m: float = num(3.0, gt=0.0, doc="plan from the measured state beyond this")
+    geofence_margin_m: float = num(2.0, ge=0.0, doc="hold when farther than this outside the area")
+    battery_rtl_fraction: float = num(0.2, ge=0.0, le=1.0, doc="RTL below this remaining charge")
+    position_timeout_s: float = num(120.0, gt=0.0, doc="wait this long for a trusted position")
+    handover_timeout_s: float = num(600.0, gt=0.0, doc="wait this long for the pilot")
+    fix_safety_params: bool = False
+    log_dir: str = "logs"
+    action_timeout_s: float = num(60.0, gt=0.0, doc="time allowed for the final action")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Config:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     area: AreaConfig = field(default_factory=AreaConfig)
@@ -180,6 +250,9 @@ class Config:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     termination: TerminationConfig = field(default_factory=TerminationConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    link: LinkConfig = field(default_factory=LinkConfig)
+    beacon: BeaconConfig = field(default_factory=BeaconConfig)
+    mission: MissionConfig = field(default_factory=MissionConfig)
 
 
 # --------------------------------------------------------------------------------------------
