@@ -565,6 +565,13 @@ def format_table(outcome: PaperOutcome) -> str:
     return "\n".join(text)
 
 
+def reproduce_command(rec: RunRecord, config_path: str, *, faithful: bool) -> str:
+    """The ``companion sim`` command that flies one run of the table again, exactly."""
+    flags = (" --no-fim" if rec.variant == "nofim" else "") + (" --faithful" if faithful else "")
+    return (f"companion sim --config {config_path} --target={rec.target_north_m!r},{rec.target_east_m!r} "
+            f"--sigma {rec.sigma_m!r} --seed {rec.sim_seed}{flags}")
+
+
 def git_commit(repo: Path = PAPER_CONFIG.parent.parent) -> str | None:
     """The commit the code was run from (with ``-dirty`` if the tree has changes), if known."""
     try:
@@ -666,6 +673,16 @@ def run_command(*, config: str | None, runs: int, seed: int, workers: int | None
         echo("Must-show checks (issue #3):")
         for claim, ok in check_claims(outcome.results):
             echo(f"  [{'ok' if ok else 'FAIL'}] {claim}")
+    failed = [r for r in outcome.records if not r.localized]
+    if failed:
+        echo("")
+        echo(f"Not localized by t_max: {len(failed)} run(s); the first of each row, to fly again:")
+        seen: set[tuple[str, str]] = set()
+        for r in failed:
+            if (r.scenario, r.variant) not in seen:
+                seen.add((r.scenario, r.variant))
+                cmd = reproduce_command(r, cfg_path, faithful=faithful)
+                echo(f"  {r.scenario}/{r.variant}/{r.index}: {cmd}")
     paths = write_outputs(outcome, out_dir, config_path=cfg_path)
     echo("")
     echo(f"{len(outcome.records)} runs in {outcome.wall_s:.1f} s on {n_workers} worker(s); wrote "

@@ -258,3 +258,20 @@ def test_cli_end_to_end(base: Config, tmp_path: Path, capsys: pytest.CaptureFixt
     assert info["seed"] == 5
     assert info["config_deviations_from_paper"] == ["termination.max_time_s = 10 (paper: 400)"]
     assert (out / "results.json").exists()
+
+
+def test_reproduce_command_flies_the_same_run(outcomes: tuple[paper.PaperOutcome, paper.PaperOutcome],
+                                               tmp_path: Path, base: Config,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    rec = next(r for r in outcomes[0].records if r.scenario == "B" and r.variant == "nofim")
+    cfg_file = tmp_path / "short.yaml"
+    cfg_file.write_text(yaml.safe_dump(as_dict(base)), encoding="utf-8")
+    cmd = paper.reproduce_command(rec, str(cfg_file), faithful=False)
+    assert cmd.startswith("companion sim ") and "--no-fim" in cmd
+    out_json = tmp_path / "sim.json"
+    cli.main([*cmd.split()[1:], "--json", str(out_json)])
+    capsys.readouterr()
+    sim = json.loads(out_json.read_text(encoding="utf-8"))
+    assert sim["t_f_s"] == rec.t_f_s
+    assert sim["eloc_20s_m"] == rec.eloc20_m
+    assert sim["localized"] == rec.localized
