@@ -75,6 +75,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    if args.what == "stream":
+        from companion.app_cli import cmd_bench_stream
+
+        return cmd_bench_stream(args, _load(args.config))
     if args.what == "planner":
         from companion.bench import bench_planner
 
@@ -170,6 +174,42 @@ def _add_replay_parser(sub: Any) -> None:
     rp.set_defaults(func=cmd_replay)
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    from companion.app_cli import cmd_run as run
+
+    return run(args, _load(args.config))
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from companion.app_cli import cmd_demo as demo
+
+    return demo(args, _load(args.config))
+
+
+def _add_app_parsers(sub: Any) -> None:
+    """``companion run`` and ``companion demo``: the MAVLink application (companion/app_cli.py)."""
+    r = sub.add_parser("run", help="fly a mission on a real vehicle or SITL")
+    r.add_argument("--config", help="YAML config (e.g. configs/px4.yaml, configs/ardupilot.yaml)")
+    r.add_argument("--url", help="connection string, overrides link.url (udpin:0.0.0.0:14540, "
+                   "tcp:127.0.0.1:5760, /dev/ttyAMA0,921600)")
+    r.add_argument("--flavour", choices=["auto", "px4", "ardupilot"], help="overrides link.flavour")
+    r.add_argument("--auto-takeoff", action="store_true", help="arm and take off (mission.auto_takeoff)")
+    r.add_argument("--log-dir", help="base directory of the mission logs (overrides mission.log_dir)")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override any config key, e.g. --set planner.order=8 (repeatable)")
+    r.set_defaults(func=cmd_run)
+
+    d = sub.add_parser("demo", help="mock autopilot + beacon + companion on loopback, end to end")
+    d.add_argument("--config", help="YAML config (default: configs/default.yaml)")
+    d.add_argument("--flavor", "--flavour", dest="flavor", choices=["px4", "ardupilot"], default="px4")
+    d.add_argument("--target", type=parse_pair, default=(-25.0, 15.0), help="true target N,E in metres")
+    d.add_argument("--seed", type=int, default=1)
+    d.add_argument("--sigma", type=float, default=0.3, help="beacon range noise std dev (m)")
+    d.add_argument("--out", default="out/demo", help="output directory (report.json, mission.png, logs)")
+    d.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key")
+    d.set_defaults(func=cmd_demo)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="companion", description=__doc__.splitlines()[0])
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
@@ -186,10 +226,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_sim)
 
     b = sub.add_parser("bench", help="benchmarks that print figures")
-    b.add_argument("what", choices=["planner"])
+    b.add_argument("what", choices=["planner", "stream"])
     b.add_argument("--config")
     b.add_argument("--json")
+    b.add_argument("--seed", type=int, default=1, help="(stream) seed of the mock")
+    b.add_argument("--out", default="out/bench_stream", help="(stream) output directory")
     b.set_defaults(func=cmd_bench)
+    _add_app_parsers(sub)
     _add_paper_parser(sub)
     _add_replay_parser(sub)
     return p

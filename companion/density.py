@@ -120,6 +120,19 @@ def estimate_density(estimates_ne_m: FloatArray, domain_north_m: tuple[float, fl
     )
 
 
+def uniform_density(domain_north_m: tuple[float, float], domain_east_m: tuple[float, float],
+                    order: int = 3) -> Density2D:
+    """The uniform density on the domain (no estimate yet): F linear, f constant."""
+    axes = []
+    for lo, hi in (domain_north_m, domain_east_m):
+        cdf_cp = np.linspace(0.0, 1.0, order + 1)
+        pdf_cp = bernstein.derivative(cdf_cp, lo, hi)
+        cdf_cp.setflags(write=False)
+        pdf_cp.setflags(write=False)
+        axes.append(AxisDensity(lo, hi, cdf_cp, pdf_cp))
+    return Density2D(axes[0], axes[1], 0, order)
+
+
 def pdf_symbolic(pdf_cp: Any, z: Any, lo_m: float, hi_m: float) -> Any:
     """Evaluate a density with (possibly symbolic) control points at (possibly symbolic) ``z``.
 

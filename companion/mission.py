@@ -377,10 +377,10 @@ class Mission:
                 next_t = self.now() + 0.1
                 continue
             est = self.estimator.estimate()
-            dens = self.history.density()
-            if est is None or dens is None:
+            if est is None:
                 next_t = self.now() + 0.1
                 continue
+            dens = self.history.density()
             next_t = self.now() + period
             await self._replan(est, dens)
 
@@ -696,10 +696,10 @@ class Mission:
         """Fly the last metre to a hover over the estimate: the NLP with only its time,
         smoothness and terminal terms (explore weights) keeps within the limits."""
         est = self.estimator.estimate()
-        dens = self.history.density()
-        if est is None or dens is None:
+        if est is None:
             self._hold_here()
             return
+        dens = self.history.density()
         t = self.now()
         pos, vel = self._state_at(t)
         req = simcore.make_request(self.cfg, self.planner, t, self._clamp_ne(pos), vel, est, dens,

@@ -125,14 +125,18 @@ class DensityHistory:
         self._est: list[tuple[float, float]] = []
 
     def add(self, est: Estimate) -> None:
+        """Add an estimate; a first fix (the centre of a range circle, not a position of the
+        target) is skipped, so that hovering or climbing in place leaves no bump at the vehicle."""
+        if is_first_fix(est):
+            return
         self._est.append((est.north_m, est.east_m))
 
     def __len__(self) -> int:
         return len(self._est)
 
-    def density(self) -> density.Density2D | None:
+    def density(self) -> density.Density2D:
         if not self._est:
-            return None
+            return density.uniform_density(self.domain_n, self.domain_e)
         w = self.cfg.density.window
         arr = np.array(self._est[-w:] if w > 0 else self._est)
         return density.estimate_density(arr, self.domain_n, self.domain_e, self.cfg.density.max_order)
@@ -232,7 +236,6 @@ def simulate(cfg: Config, target_ne_m: tuple[float, float], seed: int, *,
             break
         if t + 1e-9 >= next_replan and est is not None:
             dens = history.density()
-            assert dens is not None
             last_density = dens
             req = make_request(cfg, planner, t, pos, s.velocity_ne_m_s, est, dens, alt, traj)
             res: PlanResult = planner.plan(req)

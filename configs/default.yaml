@@ -14,7 +14,7 @@ area:                       # search area +-35 m (targets drawn in it)
   obstacles: []
 measurement:
   kind: range
-  sigma_m: 0.1
+  sigma_m: 0.3               # the mock beacon's default noise
   max_range_m: 300.0
   rate_hz: 2.0              # estimates at 2 Hz
 estimator:

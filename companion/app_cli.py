@@ -1,0 +1,253 @@
+"""``companion run``, ``companion demo`` and ``companion bench stream``: the MAVLink application.
+
+``run`` flies a real vehicle or SITL from a config file (every key overridable with
+``--set key=value``); ``demo`` starts the bundled mock autopilot and beacon (``sitl-mock``) as a
+subprocess on loopback and runs a whole mission against it over real UDP; ``bench stream`` runs
+such a mission and reads, at the mock, the gaps between setpoints and between heartbeats.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from companion.config import Config, replace_path
+from companion.errors import ConfigError
+from companion.mission import Mission, MissionResult, Status
+from companion.report import build_report, plot_mission, write_report
+
+
+def apply_overrides(cfg: Config, sets: list[str]) -> Config:
+    """``--set planner.order=8``: each value parsed as YAML (numbers, booleans, strings)."""
+    for item in sets:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(item, "expected KEY=VALUE, e.g. planner.order=8")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            raise ConfigError(key, f"value {raw!r} is not valid YAML: {exc}") from exc
+        cfg = replace_path(cfg, key.strip(), value)
+    return cfg
+
+
+def mission_dir(base: Path) -> Path:
+    """A new log directory per mission, named by local time (suffixed if it exists)."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    d = base / stamp
+    k = 1
+    while d.exists():
+        d = base / f"{stamp}-{k}"
+        k += 1
+    return d
+
+
+class StatusLine:
+    """A one-line live status on stderr (rewritten in place on a terminal, one line a second otherwise)."""
+
+    def __init__(self) -> None:
+        self.tty = sys.stderr.isatty()
+        self._last = 0.0
+
+    def __call__(self, s: Status) -> None:
+        if not self.tty and s.elapsed_s - self._last < 2.0:
+            return
+        self._last = s.elapsed_s
+        est = "-" if s.estimate_ne_m is None else f"({s.estimate_ne_m[0]:6.1f}, {s.estimate_ne_m[1]:6.1f}) m"
+        sig = "-" if s.sigma_m is None else f"{s.sigma_m:6.2f} m"
+        dist = "-" if s.distance_to_estimate_m is None else f"{s.distance_to_estimate_m:5.1f} m"
+        search = "" if s.search_s is None else f" search {s.search_s:5.1f} s"
+        line = (f"{s.state:<13} t {s.elapsed_s:6.1f} s{search}  estimate {est}  1-sigma {sig}  "
+                f"distance {dist}  n {s.measurements}")
+        if self.tty:
+            print("\r\x1b[2K" + line, end="", file=sys.stderr, flush=True)
+        else:
+            print(line, file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.tty:
+            print(file=sys.stderr)
+
+
+def summarize(report: dict[str, Any]) -> str:
+    state = "LOCALIZED" if report["localized"] else "NOT localized"
+    lines = [f"result        : {state} ({report['reason']})"]
+    if report["time_to_localize_s"] is not None:
+        lines.append(f"time          : {report['time_to_localize_s']:.1f} s from the start of the search")
+    est = report["estimate"]
+    if est is not None:
+        ll = "" if est["lat"] is None else f"  (lat {est['lat']:.7f}, lon {est['lon']:.7f})"
+        lines.append(f"estimate      : N {est['north_m']:.2f} m, E {est['east_m']:.2f} m, "
+                     f"1-sigma {est['sigma_m']:.2f} m{ll}")
+    if report["estimate_error_m"] is not None:
+        lines.append(f"error         : {report['estimate_error_m']:.2f} m from the true target")
+    c = report["counters"]
+    lines.append(f"measurements  : {c['accepted']} accepted, {c['rejected']} rejected, "
+                 f"{c['unpaired']} unpaired; replans {c['replans']} (failures {c['planner_failures']}), "
+                 f"setpoints {c['setpoints_sent']}")
+    return "\n".join(lines)
+
+
+def _finish(res: MissionResult, cfg: Config, out: Path, truth: tuple[float, float] | None,
+            mission: Mission) -> dict[str, Any]:
+    lat_lon: tuple[float | None, float | None] = (None, None)
+    if res.estimate is not None:
+        lat_lon = mission.latlon(res.estimate.north_m, res.estimate.east_m)
+    report = build_report(res, cfg, truth_ne_m=truth, lat_lon=lat_lon)
+    write_report(report, out / "report.json")
+    plot_mission(res, cfg, out / "mission.png", truth_ne_m=truth)
+    return report
+
+
+# ------------------------------------------------------------------------------------ run
+
+
+def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
+    if args.url:
+        cfg = replace_path(cfg, "link.url", args.url)
+    if args.flavour:
+        cfg = replace_path(cfg, "link.flavour", args.flavour)
+    if args.auto_takeoff:
+        cfg = replace_path(cfg, "mission.auto_takeoff", True)
+    cfg = apply_overrides(cfg, args.set or [])
+    out = mission_dir(Path(args.log_dir or cfg.mission.log_dir))
+    status = StatusLine()
+    mission = Mission(cfg, log_dir=out, on_status=status)
+    print(f"companion: {cfg.link.url}, logs in {out}", file=sys.stderr)
+    try:
+        res = asyncio.run(mission.run())
+    finally:
+        status.close()
+    report = _finish(res, cfg, out, None, mission)
+    print(summarize(report))
+    print(f"report        : {out / 'report.json'}, plot {out / 'mission.png'}")
+    return 0 if res.localized else 1
+
+
+# ------------------------------------------------------------------------------------ demo
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextmanager
+def mock_process(flavor: str, port: int, target: tuple[float, float], seed: int, sigma: float,
+                 stats_path: Path, extra: list[str] | None = None) -> Iterator[subprocess.Popen[bytes]]:
+    """``sitl-mock`` as a subprocess sending to our UDP port; stopped with SIGINT (stats written)."""
+    cmd = [sys.executable, "-m", "sitl_mock.cli", "--flavor", flavor, "--connect", f"udpout:127.0.0.1:{port}",
+           f"--target={target[0]},{target[1]}", "--seed", str(seed), "--sigma", str(sigma),
+           "--stats-json", str(stats_path), "--log-level", "warning", *(extra or [])]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        if proc.stderr is not None:
+            proc.stderr.close()
+
+
+def demo_config(cfg: Config, port: int, sigma: float) -> Config:
+    cfg = replace_path(cfg, "link.url", f"udpin:127.0.0.1:{port}")
+    cfg = replace_path(cfg, "mission.auto_takeoff", True)
+    cfg = replace_path(cfg, "measurement.sigma_m", sigma)
+    return replace_path(cfg, "link.connect_timeout_s", 20.0)
+
+
+def run_demo_mission(cfg: Config, *, flavor: str, target: tuple[float, float], seed: int, sigma: float,
+                     out: Path, status: StatusLine | None = None,
+                     mock_extra: list[str] | None = None) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """One mission against a mock subprocess; returns (report, mock stats)."""
+    out.mkdir(parents=True, exist_ok=True)
+    port = free_udp_port()
+    cfg = demo_config(cfg, port, sigma)
+    stats_path = out / "mock_stats.json"
+    mission = Mission(cfg, log_dir=out / "logs", on_status=status)
+    with mock_process(flavor, port, target, seed, sigma, stats_path, mock_extra):
+        res = asyncio.run(mission.run())
+    report = _finish(res, cfg, out, target, mission)
+    stats = json.loads(stats_path.read_text()) if stats_path.exists() else None
+    return report, stats
+
+
+def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
+    cfg = apply_overrides(cfg, args.set or [])
+    out = Path(args.out)
+    status = StatusLine()
+    print(f"demo: mock {args.flavor} autopilot and beacon on loopback, target at "
+          f"({args.target[0]:g}, {args.target[1]:g}) m; output in {out}", file=sys.stderr)
+    try:
+        report, stats = run_demo_mission(cfg, flavor=args.flavor, target=args.target, seed=args.seed,
+                                         sigma=args.sigma, out=out, status=status)
+    finally:
+        status.close()
+    print(summarize(report))
+    if stats is not None:
+        gap = stats["setpoint_gap"]
+        print(f"at the mock   : {stats['setpoints_received']} setpoints, {stats['setpoints_non_finite']} "
+              f"non-finite, max commanded speed {stats['max_commanded_horizontal_speed_m_s']:.2f} m/s, "
+              f"setpoint gap max {gap['max_s'] * 1e3:.0f} ms")
+    print(f"report        : {out / 'report.json'}, plot {out / 'mission.png'}")
+    return 0 if report["localized"] else 1
+
+
+# ------------------------------------------------------------------------------------ bench stream
+
+
+def cmd_bench_stream(args: argparse.Namespace, cfg: Config) -> int:
+    out = Path(args.out)
+    print("bench stream: a PX4-flavour mock mission with replanning; gaps measured at the mock",
+          file=sys.stderr)
+    status = StatusLine()
+    try:
+        report, stats = run_demo_mission(cfg, flavor="px4", target=(-25.0, 15.0), seed=args.seed, sigma=0.3,
+                                         out=out, status=status)
+    finally:
+        status.close()
+    if stats is None:
+        print("bench stream: the mock wrote no statistics", file=sys.stderr)
+        return 1
+    period_ms = 1e3 / cfg.mission.setpoint_rate_hz
+    gap = stats["setpoint_gap"]
+    hb = stats["companion_heartbeat_gap"]
+    result = {
+        "setpoint_gap_ms": {"median": gap["median_s"] * 1e3, "p99": gap["p99_s"] * 1e3,
+                            "max": gap["max_s"] * 1e3},
+        "heartbeat_gap_max_s": hb["max_s"],
+        "heartbeat_gap_median_s": hb["median_s"],
+        "setpoints": stats["setpoints_received"],
+        "replans": report["counters"]["replans"],
+        "solve_time_ms": report["solve_time_ms"],
+        "nominal_period_ms": period_ms,
+        "ratio_max_gap_over_period": gap["max_s"] * 1e3 / period_ms,
+        "localized": report["localized"],
+    }
+    g = result["setpoint_gap_ms"]
+    print(f"setpoint gap: median {g['median']:.1f} ms, p99 {g['p99']:.1f} ms, max {g['max']:.1f} ms "
+          f"(nominal {period_ms:.0f} ms; max/nominal {result['ratio_max_gap_over_period']:.2f}) "
+          f"over {result['setpoints']} setpoints and {result['replans']} replans")
+    print(f"heartbeat gap: median {hb['median_s']:.3f} s, max {hb['max_s']:.3f} s")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    return 0

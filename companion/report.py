@@ -1,0 +1,121 @@
+"""Mission summary JSON and plot (path, estimates, error against time).
+
+matplotlib is imported lazily (Agg backend), so nothing else pays for it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.config import Config
+from companion.mission import MissionResult
+
+
+def _stats_ms(values_s: list[float]) -> dict[str, float] | None:
+    if not values_s:
+        return None
+    a = np.asarray(values_s) * 1e3
+    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)), "max": float(np.max(a))}
+
+
+def build_report(res: MissionResult, cfg: Config, *, truth_ne_m: tuple[float, float] | None = None,
+                 lat_lon: tuple[float | None, float | None] = (None, None)) -> dict[str, Any]:
+    """The machine-readable summary (``report.json``)."""
+    est = res.estimate
+    estimate: dict[str, Any] | None = None
+    error = None
+    if est is not None:
+        estimate = {"north_m": est.north_m, "east_m": est.east_m, "sigma_m": est.sigma_m,
+                    "lat": lat_lon[0], "lon": lat_lon[1], "ambiguous": est.ambiguous,
+                    "n_measurements": est.n_measurements}
+        if truth_ne_m is not None:
+            error = math.hypot(est.north_m - truth_ne_m[0], est.east_m - truth_ne_m[1])
+    return {
+        "localized": res.localized,
+        "time_to_localize_s": res.time_to_localize_s,
+        "estimate_error_m": error,
+        "estimate": estimate,
+        "truth": None if truth_ne_m is None else {"north_m": truth_ne_m[0], "east_m": truth_ne_m[1]},
+        "flavour": res.flavour,
+        "final_state": res.final_state,
+        "reason": res.reason,
+        "origin_lla": res.origin_lla,
+        "counters": vars(res.counters),
+        "solve_time_ms": _stats_ms(res.solve_times_s),
+        "link": res.endpoint_stats,
+        "transitions": [{"t_s": round(t.time_s, 3), "from": t.old.value, "event": t.event.value,
+                         "to": t.new.value, "reason": t.reason} for t in res.transitions],
+        "termination": {"radius_m": cfg.termination.radius_m, "max_sigma_m": cfg.termination.max_sigma_m,
+                        "max_time_s": cfg.termination.max_time_s},
+        "log_dir": str(res.log_dir),
+    }
+
+
+def write_report(report: dict[str, Any], path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(report, indent=2, allow_nan=False, default=_jsonable) + "\n", encoding="utf-8")
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    return str(x)
+
+
+def plot_mission(res: MissionResult, cfg: Config, path: Path, *,
+                 truth_ne_m: tuple[float, float] | None = None) -> None:
+    """Path and estimates in the (east, north) plane, and estimate error / 1-sigma against time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 5.5))
+    a = cfg.area
+    ax1.add_patch(plt.Rectangle((a.east_min_m, a.north_min_m), a.east_max_m - a.east_min_m,
+                                a.north_max_m - a.north_min_m, fill=False, ls="--", color="0.6",
+                                label="search area"))
+    for o in a.obstacles:
+        ax1.add_patch(plt.Circle((o.east_m, o.north_m), o.radius_m, color="0.4", alpha=0.5))
+    if res.path:
+        p = np.array(res.path)
+        ax1.plot(p[:, 2], p[:, 1], "-", color="tab:blue", lw=1.5, label="vehicle path")
+        ax1.plot(p[0, 2], p[0, 1], "o", color="tab:blue", label="start")
+    if res.estimates:
+        e = np.array(res.estimates)
+        ax1.plot(e[:, 2], e[:, 1], ".", color="tab:orange", ms=3, alpha=0.6, label="estimates")
+        ax1.plot(e[-1, 2], e[-1, 1], "x", color="tab:orange", ms=10, mew=2, label="final estimate")
+    if truth_ne_m is not None:
+        ax1.plot(truth_ne_m[1], truth_ne_m[0], "*", color="red", ms=14, label="true target")
+    ax1.set_xlabel("east [m]")
+    ax1.set_ylabel("north [m]")
+    ax1.set_aspect("equal", adjustable="datalim")
+    ax1.grid(True, alpha=0.3)
+    ax1.legend(loc="best", fontsize=8)
+    state = "localized" if res.localized else f"not localized ({res.reason})"
+    tt = f" in {res.time_to_localize_s:.1f} s" if res.time_to_localize_s is not None else ""
+    ax1.set_title(f"Mission: {state}{tt}", fontsize=10)
+    if res.estimates:
+        e = np.array(res.estimates)
+        t = e[:, 0] - e[0, 0]
+        ax2.semilogy(t, np.maximum(e[:, 3], 1e-3), color="tab:orange", label="estimate 1-sigma")
+        if truth_ne_m is not None:
+            err = np.hypot(e[:, 1] - truth_ne_m[0], e[:, 2] - truth_ne_m[1])
+            ax2.semilogy(t, np.maximum(err, 1e-3), color="tab:red", label="estimate error")
+        ax2.axhline(cfg.termination.radius_m, color="0.5", ls=":", label="r_t")
+    ax2.set_xlabel("time since first estimate [s]")
+    ax2.set_ylabel("metres")
+    ax2.grid(True, which="both", alpha=0.3)
+    ax2.legend(loc="best", fontsize=8)
+    ax2.set_title("Estimate error and uncertainty", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
