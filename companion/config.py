@@ -171,6 +171,17 @@ class SimConfig:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class SigningConfig:
+    """MAVLink 2 message signing. The 32-byte secret key is read from ``key_file`` (never from
+    the YAML itself): 64 hex characters, or a passphrase whose SHA-256 is the key (as MAVProxy's
+    ``signing setup`` does)."""
+
+    key_file: str | None = None
+    require_signed: bool = True
+    link_id: int = num(0, ge=0, le=255)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class LinkConfig:
     """How the companion reaches the autopilot (pymavlink's connection forms)."""
 
@@ -184,6 +195,7 @@ class LinkConfig:
     command_timeout_s: float = num(1.0, gt=0.0, le=30.0)
     command_retries: int = num(3, ge=0, le=20)
     connect_timeout_s: float = num(60.0, gt=0.0, doc="give up if no autopilot within this")
+    signing: SigningConfig = field(default_factory=SigningConfig)
 
     def _check(self) -> list[tuple[str, str]]:
         from companion.mavlink.transport import parse_url
