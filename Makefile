@@ -5,6 +5,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 OUT ?= out/demo
+FLAVOR ?= px4
 
 .PHONY: demo test lint venv clean
 
@@ -17,7 +18,7 @@ $(BIN)/.installed: pyproject.toml
 venv: $(BIN)/.installed
 
 demo: $(BIN)/.installed
-	$(BIN)/companion sim --target -25,15 --sigma 0.1 --seed 1 --json $(OUT)/sim.json
+	$(BIN)/companion demo --flavor $(FLAVOR) --target -25,15 --seed 1 --out $(OUT)
 
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q

@@ -182,7 +182,7 @@ def run_demo_mission(cfg: Config, *, flavor: str, target: tuple[float, float], s
     port = free_udp_port()
     cfg = demo_config(cfg, port, sigma)
     stats_path = out / "mock_stats.json"
-    mission = Mission(cfg, log_dir=out / "logs", on_status=status)
+    mission = Mission(cfg, log_dir=mission_dir(out / "logs"), on_status=status)
     with mock_process(flavor, port, target, seed, sigma, stats_path, mock_extra):
         res = asyncio.run(mission.run())
     report = _finish(res, cfg, out, target, mission)

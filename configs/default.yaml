@@ -38,3 +38,16 @@ termination:
   max_sigma_m: 0.5
   max_time_s: 400.0         # t_max = 400 s (Table I)
   min_measurements: 10
+link:                       # the bundled mock: `sitl-mock --connect udpout:127.0.0.1:14540`
+  url: udpin:127.0.0.1:14540
+  flavour: auto             # from HEARTBEAT.autopilot
+beacon:
+  source: named_value_float
+  range_name: BCN_RNG
+  silence_timeout_s: 10.0
+mission:
+  auto_takeoff: true        # the mock has no pilot: arm and take off ourselves
+  on_localized: hover
+  on_timeout: rtl
+  setpoint_rate_hz: 20.0
+  log_dir: logs

@@ -1,0 +1,53 @@
+# A real ArduPilot Copter (or ArduPilot SITL) from a companion board.
+#
+# ArduPilot SITL listens on TCP 5760 (SERIAL0); on a vehicle, route a telemetry port with
+# mavlink-router (or MAVProxy) to UDP, or use the serial port directly (SERIALn_PROTOCOL = 2):
+#   url: /dev/ttyAMA0,921600
+#
+# Before flying: check GUID_TIMEOUT (when the stream stops, GUIDED zeroes velocity and holds the
+# last position target) and the fence (FENCE_ENABLE, FENCE_ACTION, FENCE_RADIUS). ArduPilot waits
+# about 40 s after boot for its EKF origin; the companion waits for EKF_STATUS_REPORT. It reads
+# the parameters at start-up and warns (mission.fix_safety_params sets them).
+link:
+  url: tcp:127.0.0.1:5760
+  flavour: ardupilot
+  heartbeat_timeout_s: 3.0
+  command_timeout_s: 1.5
+  command_retries: 3
+  connect_timeout_s: 120.0
+  signing:
+    key_file: null            # e.g. /etc/beacon-search/signing.key (64 hex characters)
+beacon:
+  source: named_value_float   # BCN_RNG (metres) from the beacon receiver component
+  range_name: BCN_RNG
+  component: null             # any component; set the receiver's id (e.g. 158) to pin it
+  silence_timeout_s: 10.0
+vehicle:
+  max_speed_m_s: 1.0
+  max_accel_m_s2: 1.0
+  search_altitude_m: 10.0
+area:                         # the search area, local NED metres from the EKF origin; also the geofence
+  north_min_m: -35.0
+  north_max_m: 35.0
+  east_min_m: -35.0
+  east_max_m: 35.0
+  safe_distance_m: 2.0
+  obstacles: []               # e.g. [{north_m: 10, east_m: -5, radius_m: 3}]
+measurement:
+  kind: range
+  sigma_m: 0.5
+  max_range_m: 200.0
+  rate_hz: 2.0
+termination:
+  radius_m: 1.0
+  max_sigma_m: 0.5
+  max_time_s: 400.0
+mission:
+  auto_takeoff: false         # wait for the pilot to arm, take off and switch to GUIDED
+  on_localized: hover         # hover | land | rtl
+  on_timeout: rtl
+  reengage: false             # after the pilot takes over, never take the vehicle back
+  setpoint_rate_hz: 20.0
+  battery_rtl_fraction: 0.25
+  fix_safety_params: false
+  log_dir: /var/log/beacon-search
