@@ -649,6 +649,14 @@ def write_outputs(outcome: PaperOutcome, out_dir: Path, *, config_path: str | No
 # ------------------------------------------------------------------------------ command
 
 
+def _display_path(p: Path) -> str:
+    """``p`` relative to the working directory when it lies below it."""
+    try:
+        return str(p.relative_to(Path.cwd()))
+    except ValueError:
+        return str(p)
+
+
 def run_command(*, config: str | None, runs: int, seed: int, workers: int | None, faithful: bool,
                 out: str | None, progress: bool = True,
                 echo: Callable[[str], None] = print) -> int:
@@ -673,6 +681,7 @@ def run_command(*, config: str | None, runs: int, seed: int, workers: int | None
         echo("Must-show checks (issue #3):")
         for claim, ok in check_claims(outcome.results):
             echo(f"  [{'ok' if ok else 'FAIL'}] {claim}")
+    shown_cfg = cfg_path if config is not None else _display_path(PAPER_CONFIG)
     failed = [r for r in outcome.records if not r.localized]
     if failed:
         echo("")
@@ -681,7 +690,7 @@ def run_command(*, config: str | None, runs: int, seed: int, workers: int | None
         for r in failed:
             if (r.scenario, r.variant) not in seen:
                 seen.add((r.scenario, r.variant))
-                cmd = reproduce_command(r, cfg_path, faithful=faithful)
+                cmd = reproduce_command(r, shown_cfg, faithful=faithful)
                 echo(f"  {r.scenario}/{r.variant}/{r.index}: {cmd}")
     paths = write_outputs(outcome, out_dir, config_path=cfg_path)
     echo("")

@@ -53,14 +53,15 @@ def plot_paths(pair: Mapping[str, FigureRun], path: Path, area: tuple[float, flo
             ax.plot(p[:, 0], p[:, 1], color=COLORS[v], lw=1.6, label=f"{LABELS[v]} ({_outcome(r)})")
             est = np.asarray(r.estimates_ne_m)[-1]
             if np.all(np.isfinite(est)):
-                ax.plot(est[0], est[1], marker="x", color=COLORS[v], ms=10, mew=2, ls="none",
+                ax.plot(est[0], est[1], marker="x", color=COLORS[v], ms=10, mew=2, ls="none", zorder=5,
                         label=f"final estimate, {LABELS[v]}")
             target = r.target_ne_m
         first = _order(pair)[0][1]
         start = np.asarray(first.path_ne_m)[0]
         ax.plot(start[0], start[1], marker="o", color="k", ms=7, ls="none", label="start")
         if target is not None:
-            ax.plot(target[0], target[1], marker="*", color="red", ms=14, ls="none", label="true target")
+            ax.plot(target[0], target[1], marker="*", color="red", ms=14, ls="none", alpha=0.8,
+                    zorder=4, label="true target")
         ax.set_xlabel("x = north [m]")
         ax.set_ylabel("y = east [m]")
         pts = np.vstack([np.asarray(r.path_ne_m) for _, r in _order(pair)]
