@@ -142,6 +142,10 @@ class PlannerConfig:
     fim: bool = True
     faithful: bool = False
     weights: WeightsConfig = field(default_factory=WeightsConfig)
+    faithful_weights: WeightsConfig = field(
+        default_factory=lambda: WeightsConfig(time=1.0, accel=1.0, density=100.0, fim=1.0e-4))
+    """Weights of the paper's cost as written (``faithful``): its raw det FIM (~1/sigma^4) and
+    density norm (~1/m) need their own; the paper does not give its weights."""
     solver: SolverConfig = field(default_factory=SolverConfig)
 
     def _check(self) -> list[tuple[str, str]]:

@@ -23,7 +23,7 @@ dwarfs the others whatever the units and the mission phase:
     J = w1 T / T_ref
       + w2 int ||p''||^2 / (a_max^2 T_ref)
       - w3 [log f_n(p_n(t_f)) + log f_e(p_e(t_f))] / 2         (joint density, log scale)
-      + w4 log(1 + tr((I_prior + I_plan)^-1) / sigma_goal^2) / 2  (posterior variance)
+      + w4 [log(1 + v) / 2 + c softplus(v - 1)],  v = tr((I_prior + I_plan)^-1) / sigma_goal^2
       + w5 ||p(t_f) - p_hat||^2 / (2 (sigma_hat^2 + r_t^2))      (terminal pull to the estimate)
 with T_ref = :data:`T_REF_S`, sigma_goal = ``termination.max_sigma_m`` and I_plan the FIM of
 the planned points, each standing for rate * T / K measurements. The information term is the
@@ -34,7 +34,10 @@ saturates, so the planner stops trading flight time for information it does not 
 (with log det(I_prior + I_plan) the planner kept circling a well-localized target: more
 samples always add information). The terminal pull is needed because the Bernstein density's
 resolution is the domain width over its order (about 2 m with the paper's settings), coarser
-than r_t.
+than r_t. The softplus term (slope c = :data:`VARIANCE_EXCESS_WEIGHT`) keeps a price on
+variance above the goal, so a vehicle that reached its estimate before the estimate was
+certain enough flies the small loop that makes it so instead of hovering where a range
+measurement carries no horizontal information.
 """
 
 from __future__ import annotations
@@ -59,6 +62,15 @@ T_REF_S = 10.0
 """Reference time for the scaled cost: one unit of cost is worth this many seconds of flight."""
 
 _LOG_FLOOR = 1e-12
+VARIANCE_EXCESS_WEIGHT = 0.5
+"""Slope of the extra information cost once the posterior variance exceeds the goal: the log
+term alone flattens there, and a vehicle parked over its estimate (where a range measurement
+carries no horizontal information) would never leave it to earn the missing information."""
+
+
+def _softplus(x: Any, k: float) -> Any:
+    """Smooth max(0, x) with sharpness k, without overflow: max(x, 0) + log(1 + e^-k|x|) / k."""
+    return ca.fmax(x, 0.0) + ca.log(1.0 + ca.exp(-k * ca.fabs(x))) / k
 _SPEED_MARGIN = 0.995
 
 
@@ -76,6 +88,7 @@ class PlanRequest:
     altitude_m: float
     previous: Trajectory | None = None
     explore: bool = False  # fly to ``estimate_ne_m`` only (no FIM/density terms): first leg
+    measurement_sigma: float | None = None  # noise of the measurements (m or dB); None: config
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,6 +139,7 @@ class Planner:
         sig2 = ca.SX.sym("sig2")  # sigma_est^2 + r_t^2
         dens = ca.SX.sym("dens", 2, self.max_order)
         alt = ca.SX.sym("alt")
+        fsc = ca.SX.sym("fsc")  # FIM gain / sigma^2 of the measurement model (per replan)
         w = ca.SX.sym("w", 5)
         obs = ca.SX.sym("obs", max(self.n_obs, 1), 3)  # north, east, keep-out radius
 
@@ -161,12 +175,9 @@ class Planner:
         samp = bernstein.basis(m, taus)  # (K, m+1)
         pts = ca.mtimes(samp, cp)  # (K, 2)
         h = self.cfg.measurement
-        if h.kind == "rss":
-            fmodel = fim.FimModel(kind="rss", sigma=h.rss.sigma_db,
-                                  path_loss_exponent=h.rss.path_loss_exponent)
-        else:
-            fmodel = fim.FimModel(kind="range", sigma=h.sigma_m)
-        ixx, ixy, iyy = fim.fim_entries(pts, phat, alt, fmodel)
+        unit = fim.FimModel(kind=h.kind, sigma=1.0, path_loss_exponent=h.rss.path_loss_exponent)
+        self._fim_gain = unit.gain
+        ixx, ixy, iyy = (fsc * v for v in fim.fim_entries(pts, phat, alt, unit))
         n_meas = h.rate_hz * T / K  # measurements represented by each sample
         if self.faithful:
             fim_det = ixx * iyy - ixy * ixy
@@ -175,6 +186,8 @@ class Planner:
                 "accel": w[1] * accel_int,
                 "density": -w[2] * ca.sqrt(fn**2 + fe**2 + 1e-12),
                 "fim": -w[3] * fim_det,
+                # weight 0 except on the first leg (explore), which both modes fly the same way
+                "estimate": w[4] * ca.sumsqr(end.T - phat) / (2.0 * sig2),
             }
         else:
             jxx = info[0] + n_meas * ixx
@@ -187,14 +200,15 @@ class Planner:
                 "time": w[0] * T / T_REF_S,
                 "accel": w[1] * accel_int / (self.a_max**2 * T_REF_S),
                 "density": -w[2] * 0.5 * (ca.log(fn + _LOG_FLOOR) + ca.log(fe + _LOG_FLOOR)),
-                "fim": w[3] * 0.5 * ca.log(1.0 + var_ratio),
+                "fim": w[3] * (0.5 * ca.log(1.0 + var_ratio)
+                               + VARIANCE_EXCESS_WEIGHT * _softplus(var_ratio - 1.0, 8.0)),
                 "estimate": w[4] * dist2 / (2.0 * sig2),
             }
         f = sum(cost_terms.values())
 
         x = ca.vertcat(T, ca.reshape(free, -1, 1))
         p = ca.vertcat(ca.reshape(p0, -1, 1), ca.reshape(v0, -1, 1), phat, info, sig2,
-                       ca.reshape(dens, -1, 1), alt, w, ca.reshape(obs, -1, 1))
+                       ca.reshape(dens, -1, 1), alt, fsc, w, ca.reshape(obs, -1, 1))
         self._n_p = p.shape[0]
         sc = cfg.planner.solver
         opts: dict[str, Any] = {
@@ -220,7 +234,7 @@ class Planner:
         ubx = [cfg.planner.max_horizon_s] + [area.north_max_m] * (m - 1) + [area.east_max_m] * (m - 1)
         self._lbx = np.array(lbx, dtype=float)
         self._ubx = np.array(ubx, dtype=float)
-        wc = cfg.planner.weights
+        wc = cfg.planner.faithful_weights if self.faithful else cfg.planner.weights
         fim_w = wc.fim if cfg.planner.fim else 0.0
         estimate_w = 0.0 if self.faithful else 1.0
         self._weights = np.array([wc.time, wc.accel, wc.density, fim_w, estimate_w], dtype=float)
@@ -238,8 +252,15 @@ class Planner:
             np.asarray(req.position_ne_m, float), v0, np.asarray(req.estimate_ne_m, float),
             [info[0, 0], info[0, 1], info[1, 1]], [req.sigma_est_m**2 + r_t**2],
             np.asarray(req.density_params, float).reshape(-1, order="F"), [req.altitude_m],
+            [self._fim_gain / self._measurement_sigma(req) ** 2],
             self._explore_weights if req.explore else self._weights, self._obs.reshape(-1, order="F"),
         ])
+
+    def _measurement_sigma(self, req: PlanRequest) -> float:
+        if req.measurement_sigma is not None:
+            return float(req.measurement_sigma)
+        h = self.cfg.measurement
+        return h.rss.sigma_db if h.kind == "rss" else h.sigma_m
 
     def _clamp_start(self, req: PlanRequest) -> tuple[FloatArray, FloatArray]:
         p0 = np.asarray(req.position_ne_m, dtype=float)
@@ -288,6 +309,12 @@ class Planner:
         target = np.array([np.clip(target[0], area.north_min_m, area.north_max_m),
                            np.clip(target[1], area.east_min_m, area.east_max_m)])
         dist = float(np.hypot(*(target - p0)))
+        if dist < 1.0:
+            # the estimate is where we are (a first fix): every cost term is stationary at a
+            # path that stays put, so start from a straight leg on (or north) instead
+            d = v0 if float(np.hypot(*v0)) > 0.1 else np.array([1.0, 0.0])
+            target = p0 + d / float(np.hypot(*d)) * self.v_max * pc.min_horizon_s
+            dist = float(np.hypot(*(target - p0)))
         T0 = float(np.clip(dist / self.v_max * 1.3 + 2.0, pc.min_horizon_s, pc.max_horizon_s))
         c1 = p0 + v0 * T0 / m
         s = np.linspace(0.0, 1.0, m)[1:]

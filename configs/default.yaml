@@ -26,13 +26,17 @@ density:
 planner:
   replan_period_s: 5.0      # Delta T = 5 s
   order: 7
-  elevated_order: 30
+  elevated_order: 20
   min_horizon_s: 5.0
   max_horizon_s: 120.0
   fim_samples: 12
   fim: true
   faithful: false
   weights: {time: 1.0, accel: 1.0, density: 1.0, fim: 1.0}
+  solver:
+    max_iter: 200
+    max_wall_time_s: 1.0
+    ipopt: {mu_strategy: monotone, mu_init: 0.01}   # fewer iterations from a warm start
 termination:
   radius_m: 1.0             # r_t = 1 m
   max_sigma_m: 0.5
