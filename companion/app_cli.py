@@ -148,23 +148,27 @@ def free_udp_port() -> int:
 @contextmanager
 def mock_process(flavor: str, port: int, target: tuple[float, float], seed: int, sigma: float,
                  stats_path: Path, extra: list[str] | None = None) -> Iterator[subprocess.Popen[bytes]]:
-    """``sitl-mock`` as a subprocess sending to our UDP port; stopped with SIGINT (stats written)."""
+    """``sitl-mock`` as a subprocess sending to our UDP port; stopped with SIGINT (stats written).
+
+    The mock's log goes to ``mock_stderr.log`` beside ``stats_path``: a pipe that nobody reads
+    fills up (64 KiB) and then blocks the mock mid-mission, e.g. when it warns once per rejected
+    setpoint.
+    """
     cmd = [sys.executable, "-m", "sitl_mock.cli", "--flavor", flavor, "--connect", f"udpout:127.0.0.1:{port}",
            f"--target={target[0]},{target[1]}", "--seed", str(seed), "--sigma", str(sigma),
            "--stats-json", str(stats_path), "--log-level", "warning", *(extra or [])]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        yield proc
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        if proc.stderr is not None:
-            proc.stderr.close()
+    with open(stats_path.with_name("mock_stderr.log"), "wb") as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
+        try:
+            yield proc
+        finally:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
 
 
 def demo_config(cfg: Config, port: int, sigma: float) -> Config:
