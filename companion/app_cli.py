@@ -16,7 +16,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -26,6 +26,7 @@ import yaml
 from companion.config import Config, replace_path
 from companion.errors import ConfigError
 from companion.mission import Mission, MissionResult, Status
+from companion.planner import Planner
 from companion.report import build_report, plot_mission, write_report
 
 
@@ -180,13 +181,20 @@ def demo_config(cfg: Config, port: int, sigma: float) -> Config:
 
 def run_demo_mission(cfg: Config, *, flavor: str, target: tuple[float, float], seed: int, sigma: float,
                      out: Path, status: StatusLine | None = None,
-                     mock_extra: list[str] | None = None) -> tuple[dict[str, Any], dict[str, Any] | None]:
-    """One mission against a mock subprocess; returns (report, mock stats)."""
+                     mock_extra: list[str] | None = None,
+                     planner_factory: Callable[[Config], Planner] | None = None,
+                     ) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """One mission against a mock subprocess; returns (report, mock stats).
+
+    ``planner_factory`` builds the mission's planner from the final config (tests inject
+    failing planners); by default the mission builds its own.
+    """
     out.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
     cfg = demo_config(cfg, port, sigma)
     stats_path = out / "mock_stats.json"
-    mission = Mission(cfg, log_dir=mission_dir(out / "logs"), on_status=status)
+    planner = None if planner_factory is None else planner_factory(cfg)
+    mission = Mission(cfg, log_dir=mission_dir(out / "logs"), on_status=status, planner=planner)
     with mock_process(flavor, port, target, seed, sigma, stats_path, mock_extra):
         res = asyncio.run(mission.run())
     report = _finish(res, cfg, out, target, mission)
