@@ -44,18 +44,19 @@ from companion.config import Config, as_dict
 from companion.errors import CommandRejected, CommandTimeout, CompanionError, LinkLost, VehicleError
 from companion.estimator import Estimate, Measurement
 from companion.mavlink.autopilot import Autopilot, autopilot_for
-from companion.mavlink.endpoint import Endpoint
+from companion.mavlink.endpoint import Endpoint, result_name
 from companion.mavlink.events import (
     BatteryStatus,
     BeaconInputSpec,
     BeaconMeasurement,
+    CommandAck,
     ExtendedSysState,
     HomePosition,
     LandedState,
     LocalPosition,
     Setpoint,
 )
-from companion.mavlink.link import Link, LinkState
+from companion.mavlink.link import Link, LinkState, Subscription
 from companion.planner import Planner, PlanResult, brake_trajectory
 from companion.recorder import JsonlLog, TlogWriter
 from companion.supervisor import Event, State, Supervisor, Transition
@@ -334,7 +335,7 @@ class Mission:
                 next_tick = loop.time()
                 delay = 0.0
             await asyncio.sleep(max(delay, 0.0))
-            if not self._streaming or link.state is not LinkState.UP:
+            if not self._streaming or link.state is not LinkState.UP or self._vehicle_left_our_mode(link):
                 continue
             self._last_stream_tick = self.now()
             sp = self._setpoint(self.now())
@@ -342,6 +343,14 @@ class Mission:
                 continue
             link.send_setpoint(sp)
             self.counters.setpoints_sent += 1
+
+    def _vehicle_left_our_mode(self, link: Link) -> bool:
+        """Engaged, but the last HEARTBEAT shows another mode (the pilot, or our final action,
+        took the vehicle): send nothing more, at once; the supervisor reports it on its next tick."""
+        if self._ap is None or self.sup.state not in (State.SEARCH, State.HOLD, State.LOCALIZED):
+            return False
+        hb = link.autopilot
+        return hb is not None and not self._ap.is_companion_mode(hb)
 
     # ------------------------------------------------------------------ planner
 
@@ -716,7 +725,16 @@ class Mission:
         await asyncio.sleep(min(res.trajectory.duration_s, 15.0))
 
     async def _finish(self, ap: Autopilot, action: str) -> None:
-        """Hand the vehicle back to the autopilot's own modes, then stop streaming."""
+        """Hand the vehicle back to the autopilot's own modes, then stop streaming.
+
+        The stream stops as soon as the autopilot accepts the mode command: a HEARTBEAT confirms
+        the new mode up to a second later, and setpoints sent meanwhile go to a mode that ignores
+        them (ArduPilot outside GUIDED). Until then it streams (PX4 leaves OFFBOARD on a gap).
+        """
+        assert self._link is not None
+        acks = self._link.subscribe(CommandAck, maxsize=8,  # before the command goes out
+                                    predicate=lambda a: result_name(a.result) == "MAV_RESULT_ACCEPTED")
+        watcher = asyncio.create_task(self._stop_streaming_on(acks))
         try:
             async with asyncio.timeout(self.cfg.mission.action_timeout_s):
                 if action == "land":
@@ -729,7 +747,13 @@ class Mission:
             log.warning("final action %s failed: %s", action, exc)
             self._event("warning", text=f"final action {action} failed: {exc}")
         finally:
+            watcher.cancel()
+            acks.close()
             self._streaming = False
+
+    async def _stop_streaming_on(self, acks: Subscription[CommandAck]) -> None:
+        await acks.get()
+        self._streaming = False
 
     async def _do_overridden(self, ap: Autopilot) -> None:
         mc = self.cfg.mission
