@@ -14,6 +14,14 @@ the caller. It uses pymavlink's generated codec (``dialects.v20.ardupilotmega``,
 
 Decoded messages with non-finite or out-of-range values are dropped and counted
 (``Stats.invalid_values``), never raised.
+
+Signing (``signing=SigningSpec(...)``, see :mod:`.signing`): outgoing frames are signed; each
+incoming frame that passed the framing and CRC checks is then checked by
+:meth:`SigningSession.verify` before it counts as a good frame. A rejected frame yields no event,
+is not passed to ``on_frame`` and is counted in :attr:`Endpoint.signing_stats`, not in
+``Stats.frames``. An unsigned or replayed frame is skipped whole; after a wrong signature the
+scan resumes one byte on, as after a bad CRC, because the signature block is outside the CRC
+(a truncated frame may have taken the next frame's first bytes as its signature).
 """
 
 from __future__ import annotations
@@ -49,6 +57,7 @@ from companion.mavlink.events import (
     Stats,
     StatusText,
 )
+from companion.mavlink.signing import SigningSession, SigningSpec, SigningStats, Verdict
 
 log = logging.getLogger(__name__)
 
@@ -148,6 +157,7 @@ class Endpoint:
         on_frame: FrameHook | None = None,
         clock: Callable[[], float] = time.time,
         param_encoding: str | None = None,
+        signing: SigningSpec | None = None,
     ) -> None:
         for label, v in (
             ("system_id", system_id), ("component_id", component_id),
@@ -166,6 +176,13 @@ class Endpoint:
         self._clock = clock
         self._start_s = clock()
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        # decode with a codec that has no key: pymavlink's own signature check is not used
+        self._rx = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._signing = SigningSession(signing) if signing is not None else None
+        if signing is not None and signing.sign_outgoing:
+            self._mav.signing.secret_key = signing.key
+            self._mav.signing.link_id = signing.link_id
+            self._mav.signing.sign_outgoing = True
         self._buf = bytearray()
         self._in_junk = False
         self._param_encoding = param_encoding
@@ -209,6 +226,11 @@ class Endpoint:
         )
 
     @property
+    def signing_stats(self) -> SigningStats | None:
+        """Signing counters (None when signing is off)."""
+        return None if self._signing is None else self._signing.stats
+
+    @property
     def param_bytewise(self) -> bool:
         """Whether integer parameters are bytewise-encoded on this link (see :func:`decode_param`)."""
         if self._param_encoding is not None:
@@ -246,7 +268,7 @@ class Endpoint:
                 break
             frame = buf[pos : pos + length]
             try:
-                msg = self._mav.decode(frame)
+                msg = self._rx.decode(frame)
             except Exception as exc:  # generated third-party code: any failure is one bad frame
                 log.debug("bad frame at offset %d: %s", pos, exc)
                 self._mark_bad()
@@ -259,13 +281,28 @@ class Endpoint:
                     self._mark_bad()
                     pos += 1
                     continue
-                self._unknown += 1
                 msg_id = frame[7] | frame[8] << 8 | frame[9] << 16 if stx == _STX_V2 else frame[5]
                 type_name = f"UNKNOWN_{msg_id}"
             else:
+                msg_id = msg.get_msgId()
                 type_name = msg.get_type()
+            if self._signing is not None:
+                verdict = self._signing.verify(frame, msg_id, self._clock())
+                if verdict is Verdict.BAD_SIGNATURE:
+                    # The signature is outside the CRC: this may be a truncated frame that took
+                    # the next frame's first bytes as its signature. Resynchronise as after a bad
+                    # CRC, but count it here, not as a bad frame.
+                    self._in_junk = True
+                    pos += 1
+                    continue
+                if verdict is not Verdict.OK:
+                    pos += length  # a genuine frame, just not acceptable: skip it whole
+                    self._in_junk = False
+                    continue
             pos += length
             self._in_junk = False
+            if isinstance(msg, mavlink.MAVLink_unknown):
+                self._unknown += 1
             self._frames += 1
             self._by_message[type_name] += 1
             if self.on_frame is not None:
@@ -481,6 +518,8 @@ class Endpoint:
     # ----------------------------------------------------------------- outbound
 
     def _pack(self, msg: Any) -> bytes:
+        if self._signing is not None and self._mav.signing.sign_outgoing:
+            self._mav.signing.timestamp = self._signing.next_timestamp(self._clock())
         raw = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         self._sent += 1
