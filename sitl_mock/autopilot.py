@@ -49,6 +49,7 @@ from sitl_mock.params import (
     decode_value,
     encode_value,
 )
+from sitl_mock.signing import Signer
 from sitl_mock.stats import MockStats, StatsRecorder
 
 log = logging.getLogger(__name__)
@@ -185,6 +186,55 @@ def _clamp_int(x: float, lo: int, hi: int) -> int:
     return max(lo, min(hi, int(round(x))))
 
 
+class _Framer:
+    """One peer's byte stream -> decoded messages. A bad frame (CRC, length, unknown id, bad
+    flags) costs one byte: the scan resumes at the next byte, so a good frame right after
+    garbage is not lost (pymavlink's parser skips a bad frame's whole claimed length). A run of
+    junk counts as one bad frame."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray()
+        self.in_junk = False
+
+    def feed(self, data: bytes, codec: Any) -> tuple[list[Any], int]:
+        buf = self.buf
+        buf += data
+        out: list[Any] = []
+        bad = 0
+        pos, n = 0, len(buf)
+        while pos < n:
+            if buf[pos] not in (0xFD, 0xFE):
+                nxt = [i for i in (buf.find(0xFD, pos), buf.find(0xFE, pos)) if i >= 0]
+                pos = min(nxt) if nxt else n
+                bad, self.in_junk = bad + (not self.in_junk), True
+                continue
+            if n - pos < 3:
+                break
+            if buf[pos] == 0xFD:
+                if buf[pos + 2] & ~0x01:
+                    bad, self.in_junk = bad + (not self.in_junk), True
+                    pos += 1
+                    continue
+                length = buf[pos + 1] + 12 + (13 if buf[pos + 2] & 0x01 else 0)
+            else:
+                length = buf[pos + 1] + 8
+            if n - pos < length:
+                break
+            try:
+                msg = codec.decode(bytearray(buf[pos:pos + length]))
+            except Exception:  # generated code: any failure is one bad frame
+                msg = None
+            if msg is None or msg.get_type().startswith("UNKNOWN"):
+                bad, self.in_junk = bad + (not self.in_junk), True
+                pos += 1
+                continue
+            out.append(msg)
+            self.in_junk = False
+            pos += length
+        del buf[:pos]
+        return out, bad
+
+
 class MockAutopilot:
     """One autopilot (system `config.system_id`, component `config.component_id`)."""
 
@@ -195,7 +245,12 @@ class MockAutopilot:
         self._rng = rng if rng is not None else np.random.default_rng(config.seed)
         self._mav = M.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
         self._mav.robust_parsing = True
-        self._parsers: dict[Hashable, Any] = {}
+        self.signer = Signer(config.signing, config.speedup) if config.signing is not None else None
+        if self.signer is not None:
+            self.signer.attach(self._mav)
+            self.signer.advance(0.0)
+        self._parsers: dict[Hashable, _Framer] = {}
+        self._codec = M.MAVLink(None)  # decodes only, never signs nor checks signatures
         self._out: list[bytes] = []
         self._after_ack: list[Any] = []
         self._stats = StatsRecorder()
@@ -301,20 +356,23 @@ class MockAutopilot:
         return int((self.t_s - self._boot_t) * 1000.0) & 0xFFFFFFFF
 
     def receive_data(self, data: bytes, now_s: float, channel: Hashable = 0) -> None:
-        """Feed bytes from one peer (each channel has its own parser state)."""
-        parser = self._parsers.get(channel)
-        if parser is None:
-            parser = M.MAVLink(None, srcSystem=self.config.system_id,
-                               srcComponent=self.config.component_id)
-            parser.robust_parsing = True
-            self._parsers[channel] = parser
-        try:
-            msgs = parser.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some corrupt input even when robust
-            log.debug("unparseable input dropped", exc_info=True)
-            self._stats.bad_frames += 1
-            return
+        """Feed bytes from one peer (each channel has its own buffer)."""
+        state = self._parsers.get(channel)
+        if state is None:
+            state = self._parsers[channel] = _Framer()
+        msgs, bad = state.feed(data, self._codec)
+        self._stats.bad_frames += bad
         for msg in msgs:
+            if self.signer is not None:
+                why = self.signer.check(msg)
+                if why is not None:
+                    if why == "unsigned":
+                        self._stats.unsigned_rejected += 1
+                    else:
+                        self._stats.bad_signature_rejected += 1
+                    log.debug("%s %s from %d/%d dropped", why, msg.get_type(),
+                              msg.get_srcSystem(), msg.get_srcComponent())
+                    continue
             self.receive_message(msg, now_s)
 
     def receive_message(self, msg: Any, now_s: float) -> None:
@@ -788,6 +846,8 @@ class MockAutopilot:
     def step(self, now_s: float, dt_s: float) -> None:
         """Advance to now_s (one physics step of dt_s) and emit what is due."""
         self.t_s = now_s
+        if self.signer is not None:
+            self.signer.advance(now_s)
         while self._pending_reboots and self._pending_reboots[0] <= now_s:
             self._pending_reboots.pop(0)
             self.reboot()

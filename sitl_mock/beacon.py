@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -55,6 +56,11 @@ class Beacon:
         self._next_hb_t = 0.0
         self._out: list[bytes] = []
         self.samples: list[BeaconSample] = []  # what was sent, for tests and logs
+
+    @property
+    def codec(self) -> Any:
+        """The pymavlink codec that packs the beacon's frames (to attach signing to it)."""
+        return self._mav
 
     def data_to_send(self) -> list[bytes]:
         out, self._out = self._out, []

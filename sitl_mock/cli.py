@@ -17,6 +17,7 @@ from sitl_mock.config import BeaconConfig, BeaconKind, FaultConfig, Flavor, Mock
 from sitl_mock.flavors import mode_by_name
 from sitl_mock.geo import GeoPoint, geodetic_to_ned
 from sitl_mock.runner import MockSitl
+from sitl_mock.signing import SigningConfig, read_key_file
 from sitl_mock.stats import MockStats
 
 log = logging.getLogger("sitl_mock")
@@ -95,6 +96,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pilot-mode-change", type=_mode_change, action="append", default=[],
                    metavar="T:MODE")
     p.add_argument("--reboot-at", type=float, action="append", default=[], metavar="T")
+    p.add_argument("--signing-key-file", type=Path, default=None, metavar="FILE",
+                   help="sign outgoing frames with this key (64 hex chars, or a passphrase "
+                        "whose SHA-256 is the key) and check signed incoming ones")
+    p.add_argument("--require-signing", action="store_true",
+                   help="drop unsigned frames except HEARTBEAT and RADIO_STATUS "
+                        "(needs --signing-key-file)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many sim s")
     p.add_argument("--stats-json", type=Path, default=None, help="write stats here at exit")
     p.add_argument("--log-level", default="WARNING")
@@ -127,6 +134,15 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
                               dropouts=tuple(args.beacon_dropout),
                               outlier_prob=args.beacon_outliers)
     wn, we, wd = _floats(args.wind, 3, "--wind")
+    signing = None
+    if args.signing_key_file is not None:
+        try:
+            key = read_key_file(args.signing_key_file)
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ValueError(f"--signing-key-file: cannot read {args.signing_key_file}: {exc}") from None
+        signing = SigningConfig(key=key, require=args.require_signing)
+    elif args.require_signing:
+        raise ValueError("--require-signing needs --signing-key-file")
     faults = FaultConfig(loss=args.loss, latency_s=args.latency_ms / 1000.0,
                          duplicate=args.duplicate, outages=tuple(args.outage),
                          gps_loss=tuple(args.gps_loss),
@@ -136,7 +152,7 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
                       speedup=args.speedup, ekf_delay_s=args.ekf_delay,
                       max_speed_m_s=args.max_speed, max_accel_m_s2=args.max_accel,
                       wind_ned_m_s=(wn, we, wd), pos_noise_m=args.pos_noise,
-                      params=dict(args.param), beacon=beacon, faults=faults)
+                      params=dict(args.param), beacon=beacon, faults=faults, signing=signing)
 
 
 def write_stats(path: Path, stats: MockStats) -> None:

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 from sitl_mock.geo import GeoPoint
+from sitl_mock.signing import SigningConfig
 
 
 class Flavor(Enum):
@@ -110,6 +111,7 @@ class MockConfig:
     faults: FaultConfig = FaultConfig()
     system_id: int = 1
     component_id: int = 1
+    signing: SigningConfig | None = None  # MAVLink 2 signing (see signing.py)
 
     def __post_init__(self) -> None:
         if self.speedup <= 0 or not math.isfinite(self.speedup):

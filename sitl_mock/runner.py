@@ -19,6 +19,7 @@ import logging
 import threading
 import time
 from collections.abc import Hashable
+from dataclasses import replace
 from types import TracebackType
 
 from sitl_mock.autopilot import MockAutopilot
@@ -47,6 +48,9 @@ class MockSitl:
     """The mock autopilot and beacon on one MAVLink link, as an async context manager."""
 
     def __init__(self, config: MockConfig, url: str) -> None:
+        if config.signing is not None and config.signing.base_unix_s is None:
+            # signing timestamps are wall-clock based: the one clock read of the sans-I/O core
+            config = replace(config, signing=replace(config.signing, base_unix_s=time.time()))
         self.config = config
         self.sim = Simulation(config)
         self._transport = Transport(parse_url(url), self._on_data)

@@ -34,6 +34,8 @@ class Simulation:
         self.beacon = (None if config.beacon is None else
                        Beacon(config.beacon, config.target_ned_m,
                               np.random.default_rng(beacon_ss), config.system_id))
+        if self.beacon is not None and self.autopilot.signer is not None:
+            self.autopilot.signer.attach(self.beacon.codec)  # one system, one key
         self._link_rng = np.random.default_rng(link_ss)
         self.dt_s = 1.0 / config.physics_hz
         self.t_s = 0.0

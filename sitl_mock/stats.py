@@ -62,6 +62,8 @@ class MockStats:
     frames_sent: int
     commands_received: int
     commands_unsupported: int
+    unsigned_rejected: int
+    bad_signature_rejected: int
     max_flown_speed_m_s: float
     final_position_ned_m: Vec3
 
@@ -96,6 +98,8 @@ class StatsRecorder:
     frames_sent: int = 0
     commands_received: int = 0
     commands_unsupported: int = 0
+    unsigned_rejected: int = 0
+    bad_signature_rejected: int = 0
     max_flown_speed: float = 0.0
 
     def setpoint(self, t_s: float, type_mask: int, pos: Vec3, vel: Vec3, acc: Vec3,
@@ -161,6 +165,8 @@ class StatsRecorder:
             frames_sent=self.frames_sent,
             commands_received=self.commands_received,
             commands_unsupported=self.commands_unsupported,
+            unsigned_rejected=self.unsigned_rejected,
+            bad_signature_rejected=self.bad_signature_rejected,
             max_flown_speed_m_s=self.max_flown_speed,
             final_position_ned_m=final_position_ned_m,
         )
