@@ -286,6 +286,7 @@ def load_config(path: str | Path) -> Config:
     except UnicodeDecodeError as exc:
         raise ConfigError("", f"config file {p} is not UTF-8 text: {exc.reason} at byte {exc.start}") from exc
     try:
+        _check_duplicates(yaml.compose(text, Loader=_StrictLoader), "")
         data = yaml.load(text, Loader=_StrictLoader)  # a SafeLoader subclass
     except _DuplicateKey as exc:
         raise ConfigError(exc.path, f"duplicate key in {p} (line {exc.line})") from exc
@@ -301,6 +302,22 @@ class _DuplicateKey(yaml.YAMLError):
         super().__init__(f"{path}: duplicate key (line {line})")
         self.path = path
         self.line = line
+
+
+def _check_duplicates(node: yaml.Node | None, path: str) -> None:
+    """Reject a key given twice in one mapping, naming its full dotted path."""
+    if isinstance(node, yaml.MappingNode):
+        seen: set[str] = set()
+        for key_node, value_node in node.value:
+            key = str(getattr(key_node, "value", key_node))
+            sub = _join(path, key)
+            if key in seen:
+                raise _DuplicateKey(sub, key_node.start_mark.line + 1)
+            seen.add(key)
+            _check_duplicates(value_node, sub)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _check_duplicates(item, f"{path}[{i}]")
 
 
 class _StrictLoader(yaml.SafeLoader):

@@ -57,6 +57,7 @@ from companion.mavlink.events import (
     Setpoint,
 )
 from companion.mavlink.link import Link, LinkState, Subscription
+from companion.mavlink.signing import spec_from_config
 from companion.planner import Planner, PlanResult, brake_trajectory
 from companion.recorder import JsonlLog, TlogWriter
 from companion.supervisor import Event, State, Supervisor, Transition
@@ -130,6 +131,7 @@ class Mission:
         self.clock = clock
         self.on_status = on_status
         self.epoch = clock()
+        self._signing = spec_from_config(cfg.link.signing)  # a bad key file stops start-up here
         self.planner = planner if planner is not None else Planner(cfg)  # built once, at start-up
         self.model = simcore.measurement_model(cfg)
         self.estimator = simcore.make_estimator_from_config(cfg, self.model)
@@ -202,7 +204,7 @@ class Mission:
         lc = self.cfg.link
         endpoint = Endpoint(system_id=lc.system_id, component_id=lc.component_id,
                             target_system=lc.target_system, target_component=lc.target_component,
-                            beacon=beacon, on_frame=tlog.on_frame, clock=self.clock)
+                            beacon=beacon, on_frame=tlog.on_frame, clock=self.clock, signing=self._signing)
         try:
             async with Link(endpoint, lc.url, healthy=self._healthy,
                             link_timeout_s=lc.heartbeat_timeout_s, clock=self.clock) as link:

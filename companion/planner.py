@@ -23,14 +23,15 @@ dwarfs the others whatever the units and the mission phase:
     J = w1 T / T_ref
       + w2 int ||p''||^2 / (a_max^2 T_ref)
       - w3 [log f_n(p_n(t_f)) + log f_e(p_e(t_f))] / 2         (joint density, log scale)
-      + w4 [log(1 + v) / 2 + c softplus(v - 1)],  v = tr((I_prior + I_plan)^-1) / sigma_goal^2
+      + w4 [log(1 + e) / 2 + c e],  e = softplus(v - 1),  v = tr((I_prior + I_plan)^-1) / sigma_goal^2
       + w5 ||p(t_f) - p_hat||^2 / (2 (sigma_hat^2 + r_t^2))      (terminal pull to the estimate)
 with T_ref = :data:`T_REF_S`, sigma_goal = ``termination.max_sigma_m`` and I_plan the FIM of
 the planned points, each standing for rate * T / K measurements. The information term is the
 A-optimal criterion on the *posterior* (I_prior = inverse of the estimator's covariance): while
 the variance is far above the goal it behaves like a log (scale-free: halving the variance is
 worth the same whatever sigma, like log det), and once the variance is below the goal it
-saturates, so the planner stops trading flight time for information it does not need
+costs nothing (e ~ max(0, v - 1)), so the planner stops trading flight time for information it
+does not need
 (with log det(I_prior + I_plan) the planner kept circling a well-localized target: more
 samples always add information). The terminal pull is needed because the Bernstein density's
 resolution is the domain width over its order (about 2 m with the paper's settings), coarser
@@ -195,13 +196,13 @@ class Planner:
             jyy = info[2] + n_meas * iyy
             # posterior variance (trace of the inverse), in units of the variance goal
             var_ratio = (jxx + jyy) / (jxx * jyy - jxy * jxy + 1e-9) / self.var_goal
+            excess = _softplus(var_ratio - 1.0, 8.0)  # ~ max(0, v - 1): free below the goal
             dist2 = ca.sumsqr(end.T - phat)
             cost_terms = {
                 "time": w[0] * T / T_REF_S,
                 "accel": w[1] * accel_int / (self.a_max**2 * T_REF_S),
                 "density": -w[2] * 0.5 * (ca.log(fn + _LOG_FLOOR) + ca.log(fe + _LOG_FLOOR)),
-                "fim": w[3] * (0.5 * ca.log(1.0 + var_ratio)
-                               + VARIANCE_EXCESS_WEIGHT * _softplus(var_ratio - 1.0, 8.0)),
+                "fim": w[3] * (0.5 * ca.log(1.0 + excess) + VARIANCE_EXCESS_WEIGHT * excess),
                 "estimate": w[4] * dist2 / (2.0 * sig2),
             }
         f = sum(cost_terms.values())

@@ -108,6 +108,19 @@ def is_localized(cfg: Config, est: Estimate | None, position_ne_m: FloatArray) -
     return d < tc.radius_m
 
 
+def own_sigma(est: Estimate) -> float:
+    """1-sigma radius of the best candidate itself: an ambiguous estimate's covariance is
+    inflated by d d^T towards its mirror (d = alternative - best); the terminal pull uses the
+    candidate's own spread (the information term keeps the inflated one, which is what makes the
+    planner seek the measurements that tell the two apart)."""
+    alt = getattr(est, "alternative_ne", None)
+    if not getattr(est, "ambiguous", False) or alt is None:
+        return float(est.sigma_m)
+    d = np.asarray(alt, dtype=float) - np.array([est.north_m, est.east_m])
+    own = np.asarray(est.cov, dtype=float) - np.outer(d, d)
+    return float(np.sqrt(max(float(np.max(np.linalg.eigvalsh(0.5 * (own + own.T)))), 0.0)))
+
+
 def information_of(est: Estimate) -> FloatArray:
     """The information matrix (inverse covariance) of an estimate, regularised."""
     cov = np.asarray(est.cov, dtype=float)
@@ -182,7 +195,7 @@ def make_request(cfg: Config, planner: Planner, t_s: float, pos: FloatArray, vel
     return PlanRequest(
         t_start_s=t_s, position_ne_m=pos, velocity_ne_m_s=vel,
         estimate_ne_m=target, information=information_of(est),
-        sigma_est_m=0.0 if explore else float(est.sigma_m),
+        sigma_est_m=0.0 if explore else own_sigma(est),
         density_params=dens.fixed_size_parameters(cfg.density.max_order),
         altitude_m=altitude_m, previous=None if explore else previous, explore=explore)
 

@@ -38,7 +38,7 @@ planner:
   solver:
     max_iter: 200
     max_wall_time_s: 1.0
-    ipopt: {mu_strategy: monotone, mu_init: 0.01}   # fewer iterations from a warm start
+    ipopt: {mu_strategy: monotone, mu_init: 0.001}  # fewer iterations from a warm start
 termination:
   radius_m: 1.0             # r_t = 1 m
   max_sigma_m: 0.5

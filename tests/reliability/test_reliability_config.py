@@ -35,10 +35,7 @@ CASES: list[Any] = [
     ("bad-url", "link:\n  url: carrier-pigeon:1\n", "link.url", ""),
     ("long-beacon-name", "beacon:\n  range_name: ABCDEFGHIJK\n", "beacon.range_name", "1 to 10 characters"),
     ("duplicate-key-top", "planner: {}\nplanner: {}\n", "planner", "duplicate key"),
-    pytest.param("planner:\n  order: 7\n  order: 8\n", "planner.order", "duplicate key",
-                 id="duplicate-key-nested", marks=pytest.mark.xfail(
-                     strict=True, reason="config.py names a nested duplicate by its last key only "
-                     "('order', not 'planner.order'); to fix in the loader")),
+    ("duplicate-key-nested", "planner:\n  order: 7\n  order: 8\n", "planner.order", "duplicate key"),
     ("not-a-mapping", b"- 1\n- 2\n", "", "must be a mapping"),
     ("missing-file", None, "", "cannot read config file"),
     ("non-utf8", b"beacon:\n  range_name: \xff\xfe\n", "", "not UTF-8"),

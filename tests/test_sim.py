@@ -1,0 +1,67 @@
+"""Closed-loop simulation: the issue's command localizes, deterministically, without the truth."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.cli import main
+from companion.config import load_config, replace_path
+from companion.sim import is_localized, simulate
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def paper_cfg():  # type: ignore[no-untyped-def]
+    return load_config(REPO / "configs" / "paper.yaml")
+
+
+def test_issue_command_localizes_and_reports(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "sim.json"
+    rc = main(["sim", "--config", str(REPO / "configs" / "paper.yaml"), "--target", "-25,15",
+               "--sigma", "0.1", "--seed", "1", "--json", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "LOCALIZED" in text and "e_loc(20 s)" in text and "t_f" in text
+    data = json.loads(out.read_text())
+    assert data["localized"] is True
+    assert data["eloc_tf_m"] < 1.0
+    assert data["t_f_s"] < 400
+    assert len(data["solve_times_s"]) == data["replans"] > 0
+
+
+def test_deterministic_for_a_seed(paper_cfg) -> None:  # type: ignore[no-untyped-def]
+    a = simulate(paper_cfg, (12.0, -20.0), 3)
+    b = simulate(paper_cfg, (12.0, -20.0), 3)
+    assert a.time_s == b.time_s
+    np.testing.assert_array_equal(a.path_ne_m, b.path_ne_m)
+    np.testing.assert_array_equal(a.estimates_ne_m, b.estimates_ne_m)
+
+
+def test_localizes_several_targets_with_small_final_error(paper_cfg) -> None:  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(99)
+    for i in range(4):
+        tgt = tuple(rng.uniform(-35, 35, 2))
+        r = simulate(paper_cfg, tgt, 100 + i)  # type: ignore[arg-type]
+        assert r.localized, (tgt, r.time_s)
+        assert r.eloc_final_m < paper_cfg.termination.radius_m
+        assert all(rec.ok for rec in r.replans)
+
+
+def test_termination_uses_the_own_estimate_only(paper_cfg) -> None:  # type: ignore[no-untyped-def]
+    """is_localized takes the estimate and the position, never the truth; a sim with a far
+    target cannot stop early because the vehicle happens to pass over the truth."""
+    r = simulate(replace_path(paper_cfg, "termination.max_time_s", 30.0), (30.0, 30.0), 5)
+    assert not r.localized or r.eloc_final_m < 1.0
+    assert is_localized.__code__.co_varnames[:3] == ("cfg", "est", "position_ne_m")
+
+
+def test_without_fim_runs_and_differs(paper_cfg) -> None:  # type: ignore[no-untyped-def]
+    a = simulate(paper_cfg, (-25.0, 15.0), 2)
+    b = simulate(replace_path(paper_cfg, "planner.fim", False), (-25.0, 15.0), 2)
+    assert b.localized
+    assert not np.array_equal(a.path_ne_m[: len(b.path_ne_m)], b.path_ne_m[: len(a.path_ne_m)])
