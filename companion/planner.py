@@ -64,6 +64,7 @@ T_REF_S = 10.0
 
 _LOG_FLOOR = 1e-12
 VARIANCE_EXCESS_WEIGHT = 0.5
+GOAL_FRACTION = 0.8
 """Slope of the extra information cost once the posterior variance exceeds the goal: the log
 term alone flattens there, and a vehicle parked over its estimate (where a range measurement
 carries no horizontal information) would never leave it to earn the missing information."""
@@ -122,7 +123,7 @@ class Planner:
         self.v_max = cfg.vehicle.max_speed_m_s
         self.a_max = cfg.vehicle.max_accel_m_s2
         self.n_obs = len(area.obstacles)
-        self.var_goal = cfg.termination.max_sigma_m**2
+        self.var_goal = (GOAL_FRACTION * cfg.termination.max_sigma_m) ** 2
         self._build()
         self._prev_sol: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
@@ -285,10 +286,44 @@ class Planner:
             end = rest.end
             if not self.faithful and self._stale(end, req):
                 return self._line_guess(p0, v0, req), "reseed"
+            if not self.faithful and self._parked(rest, req):
+                return self._loop_guess(p0, v0, req), "loop"
             T0 = float(np.clip(rest.duration_s, pc.min_horizon_s, pc.max_horizon_s))
             free = rest.control_points[2:]
             return np.concatenate([[T0], free[:, 0], free[:, 1]]), "warm"
         return self._line_guess(p0, v0, req), "cold"
+
+    def _parked(self, rest: Trajectory, req: PlanRequest) -> bool:
+        """The warm start hovers over the estimate while the estimate is still too uncertain.
+
+        Hovering right over the target is a stationary point of every cost term (a range taken
+        from above carries no horizontal information, and any small move gains only to second
+        order), so a warm start there never leaves; a loop around the estimate is offered
+        instead and the solver decides whether it pays.
+        """
+        if self.v_max * 0.25 < float(np.max(np.linalg.norm(rest.control_points - rest.start, axis=1))):
+            return False
+        near = float(np.hypot(*(rest.start - np.asarray(req.estimate_ne_m)))) < self.cfg.termination.radius_m
+        info = np.asarray(req.information, dtype=float)
+        det = float(np.linalg.det(info))
+        var = float(np.trace(info)) / det if det > 0 else math.inf
+        return near and var > self.var_goal
+
+    def _loop_guess(self, p0: FloatArray, v0: FloatArray, req: PlanRequest) -> np.ndarray:
+        """Control points on a circle of radius ~ the altitude around the estimate, ending on it."""
+        m = self.m
+        pc = self.cfg.planner
+        centre = np.asarray(req.estimate_ne_m, dtype=float)
+        radius = max(2.0, 0.5 * req.altitude_m)
+        T0 = float(np.clip(2 * math.pi * radius / self.v_max + 2.0, pc.min_horizon_s, pc.max_horizon_s))
+        start = math.atan2(p0[1] - centre[1], p0[0] - centre[0]) if np.hypot(*(p0 - centre)) > 0.1 else 0.0
+        angles = start + np.linspace(0.0, 2 * math.pi, m - 1, endpoint=False)[1:]
+        ring = centre[None, :] + radius * np.column_stack([np.cos(angles), np.sin(angles)])
+        free = np.vstack([ring, centre[None, :]])  # c_2 .. c_m
+        area = self.cfg.area
+        free[:, 0] = np.clip(free[:, 0], area.north_min_m, area.north_max_m)
+        free[:, 1] = np.clip(free[:, 1], area.east_min_m, area.east_max_m)
+        return np.concatenate([[T0], free[:, 0], free[:, 1]])
 
     def _stale(self, end: FloatArray, req: PlanRequest) -> bool:
         """The warm start ends on a stale bump of the density (an axis far below its peak)."""
