@@ -25,6 +25,7 @@ dwarfs the others whatever the units and the mission phase:
       - w3 [log f_n(p_n(t_f)) + log f_e(p_e(t_f))] / 2         (joint density, log scale)
       + w4 [log(1 + e) / 2 + c e],  e = softplus(v - 1),  v = tr((I_prior + I_plan)^-1) / sigma_goal^2
       + w5 ||p(t_f) - p_hat||^2 / (2 (sigma_hat^2 + r_t^2))      (terminal pull to the estimate)
+      - w4 log(1 + D / 9) / 2     (only while the estimate is ambiguous)
 with T_ref = :data:`T_REF_S`, sigma_goal = ``termination.max_sigma_m`` and I_plan the FIM of
 the planned points, each standing for rate * T / K measurements. The information term is the
 A-optimal criterion on the *posterior* (I_prior = inverse of the estimator's covariance): while
@@ -38,7 +39,10 @@ resolution is the domain width over its order (about 2 m with the paper's settin
 than r_t. The softplus term (slope c = :data:`VARIANCE_EXCESS_WEIGHT`) keeps a price on
 variance above the goal, so a vehicle that reached its estimate before the estimate was
 certain enough flies the small loop that makes it so instead of hovering where a range
-measurement carries no horizontal information.
+measurement carries no horizontal information. While the estimator reports a mirror ambiguity,
+D is the expected chi^2 between the two candidates' predicted measurements along the plan: the
+FIM about one candidate cannot see that a path along the line of symmetry tells them apart
+no better than standing still.
 """
 
 from __future__ import annotations
@@ -70,6 +74,20 @@ term alone flattens there, and a vehicle parked over its estimate (where a range
 carries no horizontal information) would never leave it to earn the missing information."""
 
 
+DISCRIMINATION_CHI2 = 9.0
+"""Scale of the mirror-discrimination term: the estimator calls a fix ambiguous while the two
+candidates' costs differ by less than this chi^2 (its ``ambiguity_chi2``)."""
+
+
+def _predicted(points: Any, target: Any, alt: Any, kind: str, n: float) -> Any:
+    """Predicted measurements (up to a constant) at ``points`` for a target: slant range, or
+    the RSS path-loss term -10 n log10(r) (P0 cancels in differences)."""
+    dx = points[:, 0] - target[0]
+    dy = points[:, 1] - target[1]
+    r = ca.sqrt(dx * dx + dy * dy + alt * alt)
+    return r if kind == "range" else -10.0 * n * ca.log10(r)
+
+
 def _softplus(x: Any, k: float) -> Any:
     """Smooth max(0, x) with sharpness k, without overflow: max(x, 0) + log(1 + e^-k|x|) / k."""
     return ca.fmax(x, 0.0) + ca.log(1.0 + ca.exp(-k * ca.fabs(x))) / k
@@ -91,6 +109,7 @@ class PlanRequest:
     previous: Trajectory | None = None
     explore: bool = False  # fly to ``estimate_ne_m`` only (no FIM/density terms): first leg
     measurement_sigma: float | None = None  # noise of the measurements (m or dB); None: config
+    alternative_ne: FloatArray | None = None  # mirror candidate of an ambiguous estimate
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,7 +161,8 @@ class Planner:
         dens = ca.SX.sym("dens", 2, self.max_order)
         alt = ca.SX.sym("alt")
         fsc = ca.SX.sym("fsc")  # FIM gain / sigma^2 of the measurement model (per replan)
-        w = ca.SX.sym("w", 5)
+        w = ca.SX.sym("w", 6)
+        palt = ca.SX.sym("palt", 2)  # the mirror candidate of an ambiguous estimate
         obs = ca.SX.sym("obs", max(self.n_obs, 1), 3)  # north, east, keep-out radius
 
         c1 = p0 + v0 * T / m
@@ -199,18 +219,23 @@ class Planner:
             var_ratio = (jxx + jyy) / (jxx * jyy - jxy * jxy + 1e-9) / self.var_goal
             excess = _softplus(var_ratio - 1.0, 8.0)  # ~ max(0, v - 1): free below the goal
             dist2 = ca.sumsqr(end.T - phat)
+            # expected chi^2 between the two mirror hypotheses from the planned measurements
+            g_best = _predicted(pts, phat, alt, h.kind, h.rss.path_loss_exponent)
+            g_alt = _predicted(pts, palt, alt, h.kind, h.rss.path_loss_exponent)
+            disc = n_meas * fsc / unit.gain * ca.sumsqr(g_best - g_alt)
             cost_terms = {
                 "time": w[0] * T / T_REF_S,
                 "accel": w[1] * accel_int / (self.a_max**2 * T_REF_S),
                 "density": -w[2] * 0.5 * (ca.log(fn + _LOG_FLOOR) + ca.log(fe + _LOG_FLOOR)),
                 "fim": w[3] * (0.5 * ca.log(1.0 + excess) + VARIANCE_EXCESS_WEIGHT * excess),
                 "estimate": w[4] * dist2 / (2.0 * sig2),
+                "discriminate": -w[5] * 0.5 * ca.log(1.0 + disc / DISCRIMINATION_CHI2),
             }
         f = sum(cost_terms.values())
 
         x = ca.vertcat(T, ca.reshape(free, -1, 1))
         p = ca.vertcat(ca.reshape(p0, -1, 1), ca.reshape(v0, -1, 1), phat, info, sig2,
-                       ca.reshape(dens, -1, 1), alt, fsc, w, ca.reshape(obs, -1, 1))
+                       ca.reshape(dens, -1, 1), alt, fsc, w, palt, ca.reshape(obs, -1, 1))
         self._n_p = p.shape[0]
         sc = cfg.planner.solver
         opts: dict[str, Any] = {
@@ -239,8 +264,9 @@ class Planner:
         wc = cfg.planner.faithful_weights if self.faithful else cfg.planner.weights
         fim_w = wc.fim if cfg.planner.fim else 0.0
         estimate_w = 0.0 if self.faithful else 1.0
-        self._weights = np.array([wc.time, wc.accel, wc.density, fim_w, estimate_w], dtype=float)
-        self._explore_weights = np.array([wc.time, wc.accel, 0.0, 0.0, 1.0], dtype=float)
+        self._weights = np.array([wc.time, wc.accel, wc.density, fim_w, estimate_w, 0.0], dtype=float)
+        self._explore_weights = np.array([wc.time, wc.accel, 0.0, 0.0, 1.0, 0.0], dtype=float)
+        self._discriminate_w = 0.0 if self.faithful or not cfg.planner.fim else wc.fim
         obs_arr = np.array([[o.north_m, o.east_m, o.radius_m + area.safe_distance_m]
                             for o in area.obstacles] or [[1e6, 1e6, 0.0]], dtype=float)
         self._obs = obs_arr
@@ -255,8 +281,23 @@ class Planner:
             [info[0, 0], info[0, 1], info[1, 1]], [req.sigma_est_m**2 + r_t**2],
             np.asarray(req.density_params, float).reshape(-1, order="F"), [req.altitude_m],
             [self._fim_gain / self._measurement_sigma(req) ** 2],
-            self._explore_weights if req.explore else self._weights, self._obs.reshape(-1, order="F"),
+            self._request_weights(req), self._alternative(req), self._obs.reshape(-1, order="F"),
         ])
+
+    def _request_weights(self, req: PlanRequest) -> np.ndarray:
+        if req.explore:
+            return self._explore_weights
+        if req.alternative_ne is None:
+            return self._weights
+        w = self._weights.copy()
+        w[5] = self._discriminate_w
+        return w
+
+    @staticmethod
+    def _alternative(req: PlanRequest) -> np.ndarray:
+        if req.alternative_ne is None:
+            return np.asarray(req.estimate_ne_m, dtype=float)
+        return np.asarray(req.alternative_ne, dtype=float)
 
     def _measurement_sigma(self, req: PlanRequest) -> float:
         if req.measurement_sigma is not None:

@@ -121,6 +121,13 @@ def own_sigma(est: Estimate) -> float:
     return float(np.sqrt(max(float(np.max(np.linalg.eigvalsh(0.5 * (own + own.T)))), 0.0)))
 
 
+def _alternative_of(est: Estimate) -> FloatArray | None:
+    alt = getattr(est, "alternative_ne", None)
+    if not getattr(est, "ambiguous", False) or alt is None:
+        return None
+    return np.asarray(alt, dtype=float)
+
+
 def information_of(est: Estimate) -> FloatArray:
     """The information matrix (inverse covariance) of an estimate, regularised."""
     cov = np.asarray(est.cov, dtype=float)
@@ -197,7 +204,8 @@ def make_request(cfg: Config, planner: Planner, t_s: float, pos: FloatArray, vel
         estimate_ne_m=target, information=information_of(est),
         sigma_est_m=0.0 if explore else own_sigma(est),
         density_params=dens.fixed_size_parameters(cfg.density.max_order),
-        altitude_m=altitude_m, previous=None if explore else previous, explore=explore)
+        altitude_m=altitude_m, previous=None if explore else previous, explore=explore,
+        alternative_ne=_alternative_of(est) if not explore else None)
 
 
 def simulate(cfg: Config, target_ne_m: tuple[float, float], seed: int, *,
