@@ -6,6 +6,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 OUT ?= out/demo
 FLAVOR ?= px4
+JOBS ?= 3
 
 .PHONY: demo test lint venv clean
 
@@ -21,7 +22,7 @@ demo: $(BIN)/.installed
 	$(BIN)/companion demo --flavor $(FLAVOR) --target -25,15 --seed 1 --out $(OUT)
 
 test: $(BIN)/.installed
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(JOBS)
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check companion sitl_mock tests benchmarks
