@@ -23,7 +23,8 @@ dwarfs the others whatever the units and the mission phase:
     J = w1 T / T_ref
       + w2 int ||p''||^2 / (a_max^2 T_ref)
       - w3 [log f_n(p_n(t_f)) + log f_e(p_e(t_f))] / 2         (joint density, log scale)
-      + w4 [log(1 + e) / 2 + c e],  e = softplus(v - 1),  v = tr((I_prior + I_plan)^-1) / sigma_goal^2
+      + w4 [log(1 + e) / 2 + c e / (1 + e / 4)],  e = softplus(v - 1),
+                                                 v = tr((I_prior + I_plan)^-1) / sigma_goal^2
       + w5 ||p(t_f) - p_hat||^2 / (2 (sigma_hat^2 + r_t^2))      (terminal pull to the estimate)
       - w4 log(1 + D / 9) / 2     (only while the estimate is ambiguous)
 with T_ref = :data:`T_REF_S`, sigma_goal = ``termination.max_sigma_m`` and I_plan the FIM of
@@ -69,6 +70,9 @@ T_REF_S = 10.0
 _LOG_FLOOR = 1e-12
 VARIANCE_EXCESS_WEIGHT = 0.5
 GOAL_FRACTION = 0.8
+EXCESS_CAP = 4.0
+"""The linear price saturates at VARIANCE_EXCESS_WEIGHT * EXCESS_CAP: far above the goal (an
+ambiguous fix, variance ~ 1e3 m^2) the log alone speaks, so no term dwarfs the others."""
 """Slope of the extra information cost once the posterior variance exceeds the goal: the log
 term alone flattens there, and a vehicle parked over its estimate (where a range measurement
 carries no horizontal information) would never leave it to earn the missing information."""
@@ -227,7 +231,8 @@ class Planner:
                 "time": w[0] * T / T_REF_S,
                 "accel": w[1] * accel_int / (self.a_max**2 * T_REF_S),
                 "density": -w[2] * 0.5 * (ca.log(fn + _LOG_FLOOR) + ca.log(fe + _LOG_FLOOR)),
-                "fim": w[3] * (0.5 * ca.log(1.0 + excess) + VARIANCE_EXCESS_WEIGHT * excess),
+                "fim": w[3] * (0.5 * ca.log(1.0 + excess)
+                               + VARIANCE_EXCESS_WEIGHT * excess / (1.0 + excess / EXCESS_CAP)),
                 "estimate": w[4] * dist2 / (2.0 * sig2),
                 "discriminate": -w[5] * 0.5 * ca.log(1.0 + disc / DISCRIMINATION_CHI2),
             }
