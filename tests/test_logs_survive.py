@@ -100,9 +100,10 @@ def start(tmp: Path, mock_extra: list[str]) -> Iterator[Run]:
     load_config(cfg_path)  # fail here, not in the subprocess, if the config is bad
     log_base = tmp / "logs"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    url = f"127.0.0.1:{port}"
     companion_cmd = [sys.executable, "-m", "companion.cli", "run", "--config", str(cfg_path),
-                     "--url", f"udpin:127.0.0.1:{port}", "--auto-takeoff", "--log-dir", str(log_base)]  # fmt: skip
-    mock_cmd = [sys.executable, "-m", "sitl_mock.cli", "--flavor", "px4", "--connect", f"udpout:127.0.0.1:{port}",
+                     "--url", f"udpin:{url}", "--auto-takeoff", "--log-dir", str(log_base)]  # fmt: skip
+    mock_cmd = [sys.executable, "-m", "sitl_mock.cli", "--flavor", "px4", "--connect", f"udpout:{url}",
                 f"--target={TARGET[0]},{TARGET[1]}", "--seed", "4", "--sigma", "0.3",
                 "--log-level", "warning", *mock_extra]  # fmt: skip
     with open(tmp / "companion.stderr", "wb") as c_err, open(tmp / "mock.stderr", "wb") as m_err:
