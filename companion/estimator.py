@@ -501,7 +501,43 @@ class _Prior:
         return self.lam, self.eta, self.c
 
 
-class LeastSquaresEstimator:
+class _Counted:
+    """The counters and read-only views both estimators share (the TargetEstimator protocol)."""
+
+    _model: MeasurementModel
+    _accepted: int
+    _rejected_invalid: int
+    _rejected_gated: int
+    _recoveries: int
+    _last: UpdateResult | None
+
+    @property
+    def model(self) -> MeasurementModel:
+        return self._model
+
+    @property
+    def accepted(self) -> int:
+        return self._accepted
+
+    @property
+    def rejected_invalid(self) -> int:
+        return self._rejected_invalid
+
+    @property
+    def rejected_gated(self) -> int:
+        return self._rejected_gated
+
+    @property
+    def lockout_recoveries(self) -> int:
+        """Times ``max_consecutive_gated`` gated measurements in a row forced a re-solve."""
+        return self._recoveries
+
+    @property
+    def last_result(self) -> UpdateResult | None:
+        return self._last
+
+
+class LeastSquaresEstimator(_Counted):
     """The paper's batch least squares over all ranges, with bounded cost per update.
 
     See the module docstring for the working set, prior, multi-start, gating and first-fix
@@ -584,31 +620,6 @@ class LeastSquaresEstimator:
         self._rejected_gated = 0
         self._last: UpdateResult | None = None
         self._time_s = _NAN
-
-    @property
-    def model(self) -> MeasurementModel:
-        return self._model
-
-    @property
-    def accepted(self) -> int:
-        return self._accepted
-
-    @property
-    def rejected_invalid(self) -> int:
-        return self._rejected_invalid
-
-    @property
-    def rejected_gated(self) -> int:
-        return self._rejected_gated
-
-    @property
-    def lockout_recoveries(self) -> int:
-        """Times ``max_consecutive_gated`` gated measurements in a row forced a re-solve."""
-        return self._recoveries
-
-    @property
-    def last_result(self) -> UpdateResult | None:
-        return self._last
 
     @property
     def established(self) -> bool:
@@ -952,7 +963,7 @@ class LeastSquaresEstimator:
 # --------------------------------------------------------------------------------------------
 
 
-class EkfEstimator:
+class EkfEstimator(_Counted):
     """Extended Kalman filter on the static target [north, east], seeded by least squares.
 
     An EKF cannot resolve the mirror ambiguity (it linearises around one side), so until the
@@ -998,31 +1009,6 @@ class EkfEstimator:
         self._rejected_gated = 0
         self._last: UpdateResult | None = None
         self._estimate: Estimate | None = None
-
-    @property
-    def model(self) -> MeasurementModel:
-        return self._model
-
-    @property
-    def accepted(self) -> int:
-        return self._accepted
-
-    @property
-    def rejected_invalid(self) -> int:
-        return self._rejected_invalid
-
-    @property
-    def rejected_gated(self) -> int:
-        return self._rejected_gated
-
-    @property
-    def lockout_recoveries(self) -> int:
-        """Times ``max_consecutive_gated`` gated measurements in a row forced a re-solve."""
-        return self._recoveries
-
-    @property
-    def last_result(self) -> UpdateResult | None:
-        return self._last
 
     @property
     def initialised(self) -> bool:
