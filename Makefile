@@ -25,7 +25,7 @@ test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q -n $(JOBS)
 
 lint: $(BIN)/.installed
-	$(BIN)/ruff check companion sitl_mock tests benchmarks
+	$(BIN)/ruff check companion sitl_mock tests benchmarks tools
 	$(BIN)/mypy companion sitl_mock
 
 clean:
