@@ -91,6 +91,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loss", type=float, default=0.0, metavar="P")
     p.add_argument("--latency-ms", type=float, default=0.0)
     p.add_argument("--duplicate", type=float, default=0.0, metavar="P")
+    p.add_argument("--reorder", type=float, default=0.0, metavar="P",
+                   help="hold back a frame (out) / datagram (in) with probability P")
+    p.add_argument("--reorder-delay-ms", type=float, default=50.0,
+                   help="how long a held-back frame waits (default 50 ms)")
     p.add_argument("--outage", type=_window, action="append", default=[], metavar="T0:T1")
     p.add_argument("--gps-loss", type=_window, action="append", default=[], metavar="T0:T1")
     p.add_argument("--pilot-mode-change", type=_mode_change, action="append", default=[],
@@ -144,7 +148,8 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
     elif args.require_signing:
         raise ValueError("--require-signing needs --signing-key-file")
     faults = FaultConfig(loss=args.loss, latency_s=args.latency_ms / 1000.0,
-                         duplicate=args.duplicate, outages=tuple(args.outage),
+                         duplicate=args.duplicate, reorder=args.reorder,
+                         reorder_delay_s=args.reorder_delay_ms / 1000.0, outages=tuple(args.outage),
                          gps_loss=tuple(args.gps_loss),
                          pilot_mode_changes=tuple(args.pilot_mode_change),
                          reboot_at_s=tuple(args.reboot_at))

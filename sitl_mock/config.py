@@ -79,18 +79,22 @@ class FaultConfig:
     loss: float = 0.0  # probability each frame (either direction) is dropped
     latency_s: float = 0.0  # added one-way delay, both directions
     duplicate: float = 0.0  # probability an outgoing frame is sent twice
+    reorder: float = 0.0  # probability a frame (out) / datagram (in) is held back reorder_delay_s
+    reorder_delay_s: float = 0.05  # so that the frames behind it overtake it
     outages: tuple[Window, ...] = ()  # link down both ways
     gps_loss: tuple[Window, ...] = ()
     pilot_mode_changes: tuple[tuple[float, str], ...] = ()  # (t, mode name)
     reboot_at_s: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
-        for name in ("loss", "duplicate"):
+        for name in ("loss", "duplicate", "reorder"):
             p = getattr(self, name)
             if not 0.0 <= p <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {p}")
         if self.latency_s < 0:
             raise ValueError("latency must be >= 0")
+        if not (math.isfinite(self.reorder_delay_s) and self.reorder_delay_s > 0):
+            raise ValueError(f"reorder_delay_s must be > 0, got {self.reorder_delay_s}")
 
 
 @dataclass(frozen=True, slots=True)

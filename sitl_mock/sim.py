@@ -7,8 +7,11 @@
 
 Fault injection lives here, between the wire and the vehicle, so the transport stays thin:
 loss (each datagram/chunk in, each frame out), latency (one way, both directions, simulated
-time), duplication (outgoing), link outages, and the timed vehicle faults (GPS loss, pilot mode
-change, reboot) that MockAutopilot reads from the same FaultConfig.
+time), duplication (outgoing), reordering (a frame out or a datagram in held back by
+``reorder_delay_s`` so that what follows overtakes it; never lost), link outages, and the timed
+vehicle faults (GPS loss, pilot mode change, reboot) that MockAutopilot reads from the same
+FaultConfig. Every random draw comes from one generator seeded from ``config.seed``, and a fault
+whose probability is 0 draws nothing, so adding one fault does not reshuffle the others.
 """
 
 from __future__ import annotations
@@ -44,6 +47,8 @@ class Simulation:
         self._outbound: list[tuple[float, int, bytes]] = []
         self.dropped_in = 0
         self.dropped_out = 0
+        self.reordered_in = 0
+        self.reordered_out = 0
 
     @property
     def target_ned_m(self) -> tuple[float, float, float]:
@@ -57,13 +62,23 @@ class Simulation:
         p = self.config.faults.loss
         return p > 0.0 and bool(self._link_rng.random() < p)
 
+    def _hold_back(self) -> float:
+        """Extra delay for this frame: ``reorder_delay_s`` with probability ``reorder``, else 0."""
+        f = self.config.faults
+        if f.reorder > 0.0 and self._link_rng.random() < f.reorder:
+            return f.reorder_delay_s
+        return 0.0
+
     def receive_data(self, data: bytes, now_s: float, channel: Hashable = 0) -> None:
         if self._link_down(now_s) or self._lose():
             self.dropped_in += 1
             return
         lat = self.config.faults.latency_s
-        if lat > 0.0:
-            heapq.heappush(self._inbound, (now_s + lat, next(self._seq), data, channel))
+        held = self._hold_back()  # a TCP chunk held back garbles the stream: bad_frames counts it
+        if held > 0.0:
+            self.reordered_in += 1
+        if lat + held > 0.0:
+            heapq.heappush(self._inbound, (now_s + lat + held, next(self._seq), data, channel))
         else:
             self.autopilot.receive_data(data, now_s, channel)
 
@@ -88,7 +103,10 @@ class Simulation:
                 continue
             copies = 2 if faults.duplicate > 0 and self._link_rng.random() < faults.duplicate else 1
             for _ in range(copies):
-                heapq.heappush(self._outbound, (t_s + faults.latency_s, next(self._seq), frame))
+                held = self._hold_back()
+                if held > 0.0:
+                    self.reordered_out += 1
+                heapq.heappush(self._outbound, (t_s + faults.latency_s + held, next(self._seq), frame))
 
     def data_to_send(self) -> list[bytes]:
         """Frames due now; replies to input received since the last step are included."""
