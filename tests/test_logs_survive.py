@@ -22,7 +22,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -89,7 +89,7 @@ def _stop(proc: subprocess.Popen[bytes], sig: int) -> None:
             proc.wait()
 
 
-def start(tmp: Path, mock_extra: list[str]) -> Iterator[Run]:
+def start(tmp: Path, mock_extra: list[str]) -> Generator[Run, None, None]:
     port = free_udp_port()
     raw = yaml.safe_load(DEFAULT_CONFIG.read_text(encoding="utf-8"))
     raw["mission"]["auto_takeoff"] = True
@@ -120,7 +120,7 @@ def start(tmp: Path, mock_extra: list[str]) -> Iterator[Run]:
 
 @pytest.fixture
 def run_factory(tmp_path: Path) -> Iterator[Any]:
-    gens: list[Iterator[Run]] = []
+    gens: list[Generator[Run, None, None]] = []
 
     def make(mock_extra: list[str]) -> Run:
         gen = start(tmp_path, mock_extra)
