@@ -324,6 +324,7 @@ class MockAutopilot:
         self._sp_stream_start: float | None = None
         self._home_ned: Vec3 | None = None
         self._was_pos_valid = False
+        self._pos_lost_t: float | None = None  # GPS loss: when the position went invalid
         self._guid_timed_out = False
         self.landed_state = _LANDED_ON_GROUND
         defaults = PX4_DEFAULT_STREAMS_HZ if self.is_px4 else AP_DEFAULT_STREAMS_HZ
@@ -877,6 +878,12 @@ class MockAutopilot:
                         if m is not None:
                             self._send(m)
         elif not valid and self._was_pos_valid and self._gps_lost(now_s):
+            self._pos_lost_t = now_s
+        if valid:
+            self._pos_lost_t = None
+        elif self._pos_lost_t is not None and (  # PX4 waits COM_POS_FS_DELAY, ArduPilot does not
+                not self.is_px4 or now_s - self._pos_lost_t >= self.params.get("COM_POS_FS_DELAY")):
+            self._pos_lost_t = None
             self._position_lost()
         self._was_pos_valid = valid
 

@@ -51,6 +51,8 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("COM_OBL_RC_ACT", 0, INT32,
               "offboard loss action: 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, "
               "5 Hold, 6 Terminate, 7 Disarm (with no RC 0-2 end in Descend)"),
+    ParamSpec("COM_POS_FS_DELAY", 1.0, REAL32,
+              "position loss: seconds without a position before the failsafe (Descend)"),
     ParamSpec("COM_RCL_EXCEPT", 0, INT32, "RC loss exceptions bitmask (stored only)"),
     ParamSpec("COM_DISARM_LAND", 2.0, REAL32, "auto-disarm after landing (s)"),
     ParamSpec("COM_DISARM_PRFLT", 10.0, REAL32, "auto-disarm if no takeoff after arming (s)"),
