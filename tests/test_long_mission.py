@@ -27,9 +27,10 @@ from companion.config import Config, load_config
 pytestmark = pytest.mark.slow
 
 GROWTH_BOUND_BYTES = 1 << 20
-"""tracemalloc growth allowed from n = 1800 to n = 3600. The history's 1800 new estimates take
-about 0.25 MB (measured: 245 KiB in all); a leak of one measurement, trajectory or plan request
-per step would exceed 1 MiB."""
+"""tracemalloc growth allowed from n = 1800 to n = 3600: about four times what the history's
+1800 new estimates take (measured: 238-245 KiB in all). It catches a leak of more than about
+0.45 KiB per measurement (an array or a plan request kept per step, 2 KiB per replan); smaller
+ones show in the benchmark's traced-memory column."""
 
 
 @functools.cache
@@ -37,7 +38,6 @@ def config() -> Config:
     return long_config(load_config(DEFAULT_CONFIG), 30.0)
 
 
-@functools.cache
 def run() -> LongRun:
     tracemalloc.start()
     try:
@@ -46,15 +46,20 @@ def run() -> LongRun:
         tracemalloc.stop()
 
 
-def test_the_mission_runs_the_whole_30_minutes() -> None:
+def test_a_30_minute_mission_stays_bounded() -> None:
+    """One test, one run: under pytest-xdist, separate tests could each repeat the 30-s run."""
     r = run()
     assert len(r.update_s) == 3600 and sorted(r.probes) == sorted(PROBES)
     assert len(r.replans) == 360
     assert r.final_ne_m is not None and r.final_sigma_m is not None
+    check_estimator_working_set(r)
+    check_vehicle_track(r)
+    check_density_history(r)
+    check_traced_memory_growth(r)
 
 
-def test_estimator_working_set_is_bounded() -> None:
-    p = run().probes
+def check_estimator_working_set(r: LongRun) -> None:
+    p = r.probes
     ws = {n: p[n].working_set for n in PROBES}
     prior = {n: p[n].prior_count for n in PROBES}
     accepted = {n: p[n].accepted for n in PROBES}
@@ -71,14 +76,15 @@ def test_estimator_working_set_is_bounded() -> None:
     assert b + w == accepted[3600]
 
 
-def test_vehicle_track_is_bounded() -> None:
-    p = run().probes
+def check_vehicle_track(r: LongRun) -> None:
+    p = r.probes
     assert p[100].track_len < TRACK_MAXLEN
     assert p[1800].track_len == p[3600].track_len == TRACK_MAXLEN
 
 
-def test_density_history_grows_with_every_estimate_but_its_parameters_do_not() -> None:
-    p = run().probes
+def check_density_history(r: LongRun) -> None:
+    """The history grows with every estimate (unbounded, see the module docstring); its parameters do not."""
+    p = r.probes
     cfg = config()
     assert cfg.density.window == 0  # all estimates, as the paper: the history is unbounded
     assert p[3600].history_len - p[1800].history_len == 1800
@@ -86,8 +92,8 @@ def test_density_history_grows_with_every_estimate_but_its_parameters_do_not() -
     assert p[3600].density_order is not None and p[3600].density_order <= cfg.density.max_order
 
 
-def test_traced_memory_growth_in_the_second_quarter_hour_is_small() -> None:
-    p = run().probes
+def check_traced_memory_growth(r: LongRun) -> None:
+    p = r.probes
     a, b = p[1800].traced_bytes, p[3600].traced_bytes
     assert a is not None and b is not None and a > 0
     assert b - a < GROWTH_BOUND_BYTES, f"grew {(b - a) / 1024:.0f} KiB from n=1800 to n=3600"
