@@ -110,7 +110,7 @@ class EstimatorConfig:
 class DensityConfig:
     max_order: int = num(48, ge=4, le=200, doc="cap on ceil(n^(3/4)+2); NLP parameter size")
     margin_m: float = num(10.0, ge=0.0, doc="density domain = search area widened by this")
-    window: int = num(0, ge=0, doc="most recent estimates used (0 = all, as the paper)")
+    window: int = num(600, ge=0, doc="most recent estimates used (0 = all, as the paper; unbounded)")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -11,6 +11,7 @@ the planner solves from the state at that time. The mission ends when the vehicl
 from __future__ import annotations
 
 import logging
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -142,7 +143,9 @@ class DensityHistory:
         self.cfg = cfg
         self.domain_n = domain_n
         self.domain_e = domain_e
-        self._est: list[tuple[float, float]] = []
+        w = cfg.density.window
+        # bounded when a window is configured (a long flight keeps only what the density uses)
+        self._est: deque[tuple[float, float]] = deque(maxlen=w if w > 0 else None)
 
     def add(self, est: Estimate) -> None:
         """Add an estimate; a first fix (the centre of a range circle, not a position of the
@@ -157,8 +160,7 @@ class DensityHistory:
     def density(self) -> density.Density2D:
         if not self._est:
             return density.uniform_density(self.domain_n, self.domain_e)
-        w = self.cfg.density.window
-        arr = np.array(self._est[-w:] if w > 0 else self._est)
+        arr = np.array(self._est)
         return density.estimate_density(arr, self.domain_n, self.domain_e, self.cfg.density.max_order)
 
 

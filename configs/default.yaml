@@ -22,7 +22,7 @@ estimator:
 density:
   max_order: 48             # order = ceil(n^(3/4) + 2) (paper), capped here
   margin_m: 10.0
-  window: 0                 # all estimates, as the paper
+  window: 600               # the last 5 min of estimates at 2 Hz (0 = all, as the paper)
 planner:
   replan_period_s: 5.0      # Delta T = 5 s
   order: 7

@@ -7,10 +7,10 @@ tracemalloc. No timing is asserted here; the benchmark prints those figures.
 
 Bounded: the estimator's working set (window + reservoir; older measurements are folded into
 the information prior, so nothing is lost), the vehicle track (a deque of the mission's size),
-the density's parameter vector (fixed size for the NLP). Unbounded by design:
-:class:`companion.sim.DensityHistory` keeps every estimate when ``density.window`` is 0 (the
-paper's ECDF over all of them), about 140 bytes each, 1 MB per two hours at 2 Hz; its density
-build is O(n) per replan (0.13 ms early, 0.9 ms after 30 minutes).
+the density's parameter vector (fixed size for the NLP), and the density history: the default
+configuration keeps the last ``density.window`` = 600 estimates (5 minutes at 2 Hz). Only
+``density.window: 0`` (the paper's ECDF over every estimate, configs/paper.yaml) grows, about
+140 bytes an estimate, with an O(n) density build per replan.
 """
 
 from __future__ import annotations
@@ -83,11 +83,11 @@ def check_vehicle_track(r: LongRun) -> None:
 
 
 def check_density_history(r: LongRun) -> None:
-    """The history grows with every estimate (unbounded, see the module docstring); its parameters do not."""
+    """The history keeps the configured window of estimates; the NLP's parameters are fixed."""
     p = r.probes
     cfg = config()
-    assert cfg.density.window == 0  # all estimates, as the paper: the history is unbounded
-    assert p[3600].history_len - p[1800].history_len == 1800
+    assert cfg.density.window > 0
+    assert p[1800].history_len == p[3600].history_len == cfg.density.window
     assert p[1800].density_params == p[3600].density_params == 2 * cfg.density.max_order
     assert p[3600].density_order is not None and p[3600].density_order <= cfg.density.max_order
 
