@@ -20,7 +20,17 @@ Failsafes (issue #5):
 - no autopilot HEARTBEAT for ``link.heartbeat_timeout_s``: stop streaming, keep listening,
   re-acquire;
 - the vehicle leaves the mode the companion put it in: stop commanding at once (the pilot
-  wins); re-engage only if ``mission.reengage`` and the pilot hands back.
+  wins); re-engage only if ``mission.reengage`` and the pilot hands back an armed vehicle;
+- the vehicle disarms while engaged (an autopilot reboot in the air looks like this: boot mode,
+  disarmed, time_boot_ms restarted): the same as a mode loss, stop commanding at once, report it
+  as a disarm (and as a reboot when LOCAL_POSITION_NED's time_boot_ms went back); never re-take
+  a disarmed vehicle;
+- no LOCAL_POSITION_NED for ``POSITION_STALE_S`` (1 s) while searching (GPS loss, EKF failure):
+  stop replanning and hold: the setpoint stream brakes from the last commanded setpoint
+  (position, velocity) to a hover there, the only thing that is safe to send without a position
+  (no plan, no geofence check, no localization from a stale position). Measurements that cannot
+  be paired with a position are counted as ``unpaired``, never fed to the estimator. Resume when
+  positions come back; if the autopilot's own failsafe leaves our mode, that is a mode loss.
 A setpoint is never NaN and never outside the search-area box.
 """
 
@@ -69,6 +79,8 @@ log = logging.getLogger(__name__)
 MAV_SEVERITY_WARNING = 4
 MAV_SEVERITY_NOTICE = 5
 MAV_SEVERITY_INFO = 6
+POSITION_STALE_S = 1.0  # no LOCAL_POSITION_NED for this long while searching: position failsafe
+REBOOT_BACKSTEP_S = 1.0  # time_boot_ms going back by more than this: the autopilot rebooted
 
 
 @dataclass
@@ -87,6 +99,8 @@ class MissionCounters:
     failsafes: int = 0
     link_losses: int = 0
     overrides: int = 0
+    disarms: int = 0  # disarmed while engaged (an in-air reboot among them)
+    reboots: int = 0  # time_boot_ms went back
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,6 +174,9 @@ class Mission:
         self._reason = ""
         self._replan_now = asyncio.Event()
         self._jlog: JsonlLog | None = None
+        self._last_boot_s: float | None = None
+        self._lost_reason = "the pilot took the vehicle"  # why OVERRIDDEN: the pilot, or a disarm
+        self._lost_disarmed = False
 
     # ------------------------------------------------------------------ time and logging
 
@@ -246,6 +263,11 @@ class Mission:
         with link.subscribe(LocalPosition, maxsize=256) as sub:
             async for p in sub:
                 t = p.received_s - self.epoch
+                if self._last_boot_s is not None and p.time_boot_s < self._last_boot_s - REBOOT_BACKSTEP_S:
+                    self.counters.reboots += 1
+                    self._event("warning", text=f"autopilot rebooted (time_boot {self._last_boot_s:.1f} s -> "
+                                                f"{p.time_boot_s:.1f} s)")
+                self._last_boot_s = p.time_boot_s
                 self.track.add(TrackPoint(t, p.north_m, p.east_m, p.down_m, p.vn_m_s, p.ve_m_s, p.vd_m_s))
                 if t - last_path_t >= 0.5:
                     last_path_t = t
@@ -294,6 +316,21 @@ class Mission:
         """Brake from the commanded (or measured) state to a hover, inside the area."""
         t = self.now()
         p, v = self._state_at(t)
+        self._set_trajectory(brake_trajectory(self._clamp_ne(p), v, t, self.cfg.vehicle.max_accel_m_s2,
+                                              self.cfg.planner.order, -self.altitude_m))
+
+    def _hold_commanded(self) -> None:
+        """Brake from the setpoint being streamed now to a hover (no measured state needed)."""
+        t = self.now()
+        traj = self._pending if self._pending is not None and t >= self._pending.t0_s else self._traj
+        if traj is None:
+            self._hold_here()
+            return
+        s = traj.sample(t)
+        p, v = s.position_ne_m, s.velocity_ne_m_s
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+            self._hold_here()
+            return
         self._set_trajectory(brake_trajectory(self._clamp_ne(p), v, t, self.cfg.vehicle.max_accel_m_s2,
                                               self.cfg.planner.order, -self.altitude_m))
 
@@ -352,7 +389,7 @@ class Mission:
         if self._ap is None or self.sup.state not in (State.SEARCH, State.HOLD, State.LOCALIZED):
             return False
         hb = link.autopilot
-        return hb is not None and not self._ap.is_companion_mode(hb)
+        return hb is not None and (not hb.armed or not self._ap.is_companion_mode(hb))
 
     # ------------------------------------------------------------------ planner
 
@@ -448,6 +485,8 @@ class Mission:
         self._statustext(f"failsafe {reason}", MAV_SEVERITY_WARNING)
         if reason in ("planner", "geofence"):
             self._hold_here()
+        elif reason == "position":
+            self._hold_commanded()
         self._fire(Event.FAILSAFE, detail)
 
     async def _status_loop(self) -> None:
@@ -633,9 +672,17 @@ class Mission:
         link = self._link
         assert link is not None and self._search_start is not None
         hb = link.autopilot
+        if hb is not None and not hb.armed:
+            self._streaming = False
+            self.counters.disarms += 1
+            self._lost_reason, self._lost_disarmed = f"the vehicle disarmed in {ap.mode_name(hb)}", True
+            self._statustext(f"vehicle disarmed ({ap.mode_name(hb)}): stopped", MAV_SEVERITY_WARNING)
+            self._fire(Event.MODE_LOST, f"disarmed, mode {ap.mode_name(hb)}")
+            return
         if hb is not None and not ap.is_companion_mode(hb):
             self._streaming = False
             self.counters.overrides += 1
+            self._lost_reason, self._lost_disarmed = "the pilot took the vehicle", False
             self._statustext(f"pilot took over ({ap.mode_name(hb)}): stopped", MAV_SEVERITY_WARNING)
             self._fire(Event.MODE_LOST, f"mode {ap.mode_name(hb)}")
             return
@@ -654,8 +701,14 @@ class Mission:
             await self._finish(ap, mc.on_timeout)
             return
         last = self.track.last
+        st = self.sup.state
+        if last is None or t - last.time_s > POSITION_STALE_S:  # nothing below may use it: hold
+            if st is State.SEARCH:
+                age = "none" if last is None else f"{t - last.time_s:.1f} s old"
+                self._failsafe("position", f"no vehicle position ({age})")
+            return
         est = self.estimator.estimate()
-        if last is not None and simcore.is_localized(self.cfg, est, np.array([last.north_m, last.east_m])):
+        if simcore.is_localized(self.cfg, est, np.array([last.north_m, last.east_m])):
             self._localized_at = t
             assert est is not None
             self._fire(Event.LOCALIZED, f"sigma {est.sigma_m:.2f} m")
@@ -664,18 +717,16 @@ class Mission:
         # failsafes and recovery
         silent = self._last_meas_t is None and t - self._search_start > bc.silence_timeout_s or (
             self._last_meas_t is not None and t - self._last_meas_t > bc.silence_timeout_s)
-        outside = last is not None and not self.cfg.area.contains(last.north_m, last.east_m,
-                                                                  mc.geofence_margin_m)
-        st = self.sup.state
+        outside = not self.cfg.area.contains(last.north_m, last.east_m, mc.geofence_margin_m)
         if st is State.SEARCH:
             if outside:
-                self._failsafe("geofence", f"outside the area at ({last.north_m:.1f}, {last.east_m:.1f})"
-                               if last else "outside")
+                self._failsafe("geofence", f"outside the area at ({last.north_m:.1f}, {last.east_m:.1f})")
             elif silent:
                 self._failsafe("beacon", f"no beacon measurement for {bc.silence_timeout_s:g} s")
         elif st is State.HOLD:
             reason = self._failsafe_reason
-            if (reason == "beacon" and not silent) or (reason == "geofence" and not outside):
+            if (reason == "beacon" and not silent) or (reason == "geofence" and not outside) or (
+                    reason == "position"):  # fresh again (a stale position returned above)
                 self._failsafe_reason = ""
                 self._fire(Event.RECOVERED, f"{reason} ok")
                 self._replan_now.set()
@@ -765,10 +816,11 @@ class Mission:
             if self._link_lost():
                 return
             hb = self._link.autopilot if self._link is not None else None
-            if mc.reengage and hb is not None and ap.is_companion_mode(hb):
+            if mc.reengage and hb is not None and hb.armed and ap.is_companion_mode(hb):
                 self._fire(Event.REENGAGE, "pilot handed back")
                 return
-        self._reason = "the pilot took the vehicle"
+        rebooted = self._lost_disarmed and self.counters.reboots > 0  # seen once positions resume
+        self._reason = self._lost_reason + (" (the autopilot rebooted)" if rebooted else "")
         self._fire(Event.TIMEOUT, "overridden")
 
     async def _do_link_lost(self, link: Link) -> None:
