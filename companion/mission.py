@@ -25,12 +25,14 @@ Failsafes (issue #5):
   disarmed, time_boot_ms restarted): the same as a mode loss, stop commanding at once, report it
   as a disarm (and as a reboot when LOCAL_POSITION_NED's time_boot_ms went back); never re-take
   a disarmed vehicle;
-- no LOCAL_POSITION_NED for ``POSITION_STALE_S`` (1 s) while searching (GPS loss, EKF failure):
-  stop replanning and hold: the setpoint stream brakes from the last commanded setpoint
-  (position, velocity) to a hover there, the only thing that is safe to send without a position
-  (no plan, no geofence check, no localization from a stale position). Measurements that cannot
-  be paired with a position are counted as ``unpaired``, never fed to the estimator. Resume when
-  positions come back; if the autopilot's own failsafe leaves our mode, that is a mode loss.
+- no LOCAL_POSITION_NED for ``POSITION_STALE_S`` (1 s) while searching, and the autopilot still
+  heard (a HEARTBEAT at least 0.5 s after the last position: GPS loss, EKF failure; a silent link
+  is the link failsafe's): stop replanning and hold: the setpoint stream brakes from the last
+  commanded setpoint (position, velocity) to a hover there, the only thing that is safe to send
+  without a position (no plan, no geofence check, no localization from a stale position).
+  Measurements that cannot be paired with a position are counted as ``unpaired``, never fed to
+  the estimator. Resume when positions come back; if the autopilot's own failsafe leaves our
+  mode, that is a mode loss.
 A setpoint is never NaN and never outside the search-area box.
 """
 
@@ -703,7 +705,8 @@ class Mission:
         last = self.track.last
         st = self.sup.state
         if last is None or t - last.time_s > POSITION_STALE_S:  # nothing below may use it: hold
-            if st is State.SEARCH:
+            heard = hb is not None and hb.received_s - self.epoch > (last.time_s if last else 0.0) + 0.5
+            if st is State.SEARCH and heard:  # else the link is silent: LINK_LOST comes instead
                 age = "none" if last is None else f"{t - last.time_s:.1f} s old"
                 self._failsafe("position", f"no vehicle position ({age})")
             return
