@@ -55,7 +55,7 @@ from companion import sim as simcore
 from companion.config import Config, as_dict
 from companion.errors import CommandRejected, CommandTimeout, CompanionError, LinkLost, VehicleError
 from companion.estimator import Estimate, Measurement
-from companion.mavlink.autopilot import Autopilot, autopilot_for
+from companion.mavlink.autopilot import Autopilot, Flavour, autopilot_for
 from companion.mavlink.endpoint import Endpoint, result_name
 from companion.mavlink.events import (
     BatteryStatus,
@@ -630,9 +630,13 @@ class Mission:
         try:
             await ap.takeoff(self.altitude_m)
         except (CommandRejected, CommandTimeout, VehicleError) as exc:
-            self._reason = f"takeoff failed: {exc}"
-            self._fire(Event.ENGAGE_FAILED, "takeoff failed")
-            return
+            # a retried NAV_TAKEOFF whose first ACK was lost is refused because the vehicle is
+            # already taking off (ArduPilot): believe the vehicle, not the answer
+            if not await self._wait_for(self._climbing, 3.0):
+                self._reason = f"takeoff failed: {exc}"
+                self._fire(Event.ENGAGE_FAILED, "takeoff failed")
+                return
+            self._event("warning", text=f"takeoff answered {exc}, but the vehicle is climbing")
         ok = await self._wait_for(lambda: self._airborne() or self._link_state_lost(), 60.0)
         if self._link_lost():
             return
@@ -641,6 +645,12 @@ class Mission:
             self._fire(Event.ENGAGE_FAILED, "takeoff timeout")
             return
         self._fire(Event.AIRBORNE, f"{-(self.track.last.down_m if self.track.last else 0):.1f} m")
+
+    def _climbing(self) -> bool:
+        """Armed and more than 1 m up (the takeoff under way)."""
+        hb = self._link.autopilot if self._link is not None else None
+        last = self.track.last
+        return hb is not None and hb.armed and last is not None and -last.down_m > 1.0
 
     def _link_state_lost(self) -> bool:
         return self._link is not None and self._link.state is LinkState.LOST
@@ -786,8 +796,13 @@ class Mission:
         The stream stops as soon as the autopilot accepts the mode command: a HEARTBEAT confirms
         the new mode up to a second later, and setpoints sent meanwhile go to a mode that ignores
         them (ArduPilot outside GUIDED). Until then it streams (PX4 leaves OFFBOARD on a gap).
+        ArduPilot has no gap failsafe (GUIDED holds the last target), so there the stream stops
+        before the command goes out: a setpoint sent between the command and its ACK would
+        reach the new mode.
         """
         assert self._link is not None
+        if ap.flavour is Flavour.ARDUPILOT:
+            self._streaming = False
         acks = self._link.subscribe(CommandAck, maxsize=8,  # before the command goes out
                                     predicate=lambda a: result_name(a.result) == "MAV_RESULT_ACCEPTED")
         watcher = asyncio.create_task(self._stop_streaming_on(acks))
