@@ -6,7 +6,6 @@ Imported by ``conftest.py`` (the ``run_mission`` fixture) and by the test module
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -119,19 +118,12 @@ class MissionRun:
 
     # ---------------------------------------------------------------- checks at the mock
 
-    def assert_setpoints_safe(self, *, latency_s: float = 0.0) -> None:
-        """No NaN setpoint and none outside the limits or the search-area box, as the mock saw them.
-
-        ``latency_s`` (an injected one-way latency): the companion streams until the ACK of its
-        final mode command arrives, a round trip after it sent it; the setpoints sent meanwhile
-        reach a mode that ignores them (the mock counts them as rejected). Up to the setpoint
-        rate times the round trip (plus one) are allowed; none without latency.
-        """
+    def assert_setpoints_safe(self) -> None:
+        """No NaN setpoint and none outside the limits or the search-area box, as the mock saw them."""
         s, cfg = self.stats, self.cfg
         assert s["setpoints_received"] > 0
         assert s["setpoints_non_finite"] == 0, s
-        late = math.ceil(cfg.mission.setpoint_rate_hz * 2 * latency_s) + 1 if latency_s > 0 else 0
-        assert s["setpoints_rejected"] <= late, s
+        assert s["setpoints_rejected"] == 0, s
         assert s["setpoints_unsupported_frame"] == 0, s
         assert s["max_commanded_horizontal_speed_m_s"] <= cfg.vehicle.max_speed_m_s * 1.01, s
         assert s["max_commanded_accel_m_s2"] <= cfg.vehicle.max_accel_m_s2 * 1.01, s

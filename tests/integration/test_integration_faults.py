@@ -56,8 +56,7 @@ def _assert_localized(run: MissionRun) -> None:
 def test_degraded_link_still_localizes_within_limits(run_mission, flavor: str, flags: list[str]) -> None:
     run = run_mission(flavor, target=TARGET, seed=4, mock_extra=flags, overrides=SHORT)
     _assert_localized(run)
-    latency_s = sum(float(f.split("=")[1]) / 1000.0 for f in flags if f.startswith("--latency-ms="))
-    run.assert_setpoints_safe(latency_s=latency_s)
+    run.assert_setpoints_safe()
     # the fault really acted on this run, as the companion's own log shows it
     setpoints_sent = run.report["counters"]["setpoints_sent"]
     got = run.stats["setpoints_received"]
