@@ -534,7 +534,9 @@ class Mission:
             self._fire(Event.ABORT, "no autopilot")
             return
         flavour = None if lc.flavour == "auto" else lc.flavour
-        self._ap = ap = autopilot_for(link, flavour, command_timeout_s=lc.command_timeout_s)
+        self._ap = ap = autopilot_for(link, flavour, command_timeout_s=lc.command_timeout_s,
+                                      command_retries=lc.command_retries,
+                                      mode_confirm_timeout_s=max(5.0, 2.0 * lc.heartbeat_timeout_s))
         self._fire(Event.LINK_UP, f"{ap.flavour.value} autopilot")
         await self._prepare(ap)
         while not self.sup.done:

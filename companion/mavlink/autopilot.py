@@ -134,6 +134,7 @@ class Autopilot:
         retry_delay_s: float = 0.5,
         command_timeout_s: float = 1.0,
         position_max_age_s: float = 1.0,
+        command_retries: int = 3,
     ) -> None:
         if mode_attempts < 1:
             raise ValueError(f"mode_attempts must be >= 1, got {mode_attempts}")
@@ -142,6 +143,9 @@ class Autopilot:
         self.mode_confirm_timeout_s = mode_confirm_timeout_s
         self.retry_delay_s = retry_delay_s
         self.command_timeout_s = command_timeout_s
+        if command_retries < 0:
+            raise ValueError(f"command_retries must be >= 0, got {command_retries}")
+        self.command_retries = command_retries
         self.position_max_age_s = position_max_age_s
 
     # -- modes
@@ -178,7 +182,8 @@ class Autopilot:
         for attempt in range(1, self.mode_attempts + 1):
             try:
                 await self.link.command(
-                    mavlink.MAV_CMD_DO_SET_MODE, *params, timeout_s=self.command_timeout_s
+                    mavlink.MAV_CMD_DO_SET_MODE, *params, timeout_s=self.command_timeout_s,
+                    retries=self.command_retries
                 )
             except CommandRejected as exc:
                 if exc.result == "MAV_RESULT_UNSUPPORTED":
@@ -210,10 +215,14 @@ class Autopilot:
 
     # -- arming
     async def _arm_disarm(self, arm: bool, force: bool) -> None:
-        await self.link.command(
-            mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0, _FORCE_ARM_MAGIC if force else 0,
-            timeout_s=self.command_timeout_s,
-        )  # fmt: skip
+        try:
+            await self.link.command(
+                mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0, _FORCE_ARM_MAGIC if force else 0,
+                timeout_s=self.command_timeout_s, retries=self.command_retries,
+            )  # fmt: skip
+        except CommandTimeout:
+            # every ACK lost on a lossy link: the HEARTBEAT still says whether it happened
+            log.warning("no ACK for %s; checking the HEARTBEAT", "arm" if arm else "disarm")
         if not await self._wait_heartbeat(lambda hb: hb.armed == arm, self.mode_confirm_timeout_s):
             raise CommandRejected("MAV_CMD_COMPONENT_ARM_DISARM", "not confirmed by HEARTBEAT",
                                   "armed" if arm else "disarmed")  # fmt: skip
@@ -324,7 +333,7 @@ class Px4(Autopilot):
             await self.arm()
         nan = math.nan  # NaN = "current" for yaw, latitude, longitude
         await self.link.command(mavlink.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, nan, nan, nan, home.alt_m + alt_m,
-                                timeout_s=self.command_timeout_s)  # fmt: skip
+                                timeout_s=self.command_timeout_s, retries=self.command_retries)  # fmt: skip
 
     def position_trusted(self) -> PositionTrust:
         """LOCAL_POSITION_NED arriving, and HOME_POSITION set or the estimator's absolute
@@ -391,7 +400,7 @@ class ArduCopter(Autopilot):
         if hb is None or not hb.armed:
             await self.arm()
         await self.link.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m,
-                                timeout_s=self.command_timeout_s)  # fmt: skip
+                                timeout_s=self.command_timeout_s, retries=self.command_retries)  # fmt: skip
 
     async def request_streams(self) -> list[str]:
         """REQUEST_DATA_STREAM groups (ArduPilot honours them), then per-message intervals."""
