@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -53,11 +54,25 @@ def test_localizes_several_targets_with_small_final_error(paper_cfg) -> None:  #
 
 
 def test_termination_uses_the_own_estimate_only(paper_cfg) -> None:  # type: ignore[no-untyped-def]
-    """is_localized takes the estimate and the position, never the truth; a sim with a far
-    target cannot stop early because the vehicle happens to pass over the truth."""
+    """The stop test sees the estimate and the vehicle, never the truth: near a confident
+    estimate it stops, far from it or with a wide or ambiguous estimate it does not."""
+    from companion.estimator import Estimate
+
+    def est(sigma: float, ambiguous: bool = False) -> Estimate:
+        return Estimate(north_m=5.0, east_m=5.0, cov=np.eye(2) * sigma**2, n_measurements=50, time_s=10.0,
+                        converged=True, rejected=0, ambiguous=ambiguous)
+
+    assert is_localized(paper_cfg, est(0.1), np.array([5.3, 5.0]))
+    assert not is_localized(paper_cfg, est(0.1), np.array([6.5, 5.0]))  # farther than r_t
+    assert not is_localized(paper_cfg, est(2.0), np.array([5.0, 5.0]))  # not certain enough
+    assert not is_localized(paper_cfg, est(0.1, ambiguous=True), np.array([5.0, 5.0]))
+    assert not is_localized(paper_cfg, None, np.array([5.0, 5.0]))
+    # and a mission that ends early ends near its own estimate, whatever the truth
     r = simulate(replace_path(paper_cfg, "termination.max_time_s", 30.0), (30.0, 30.0), 5)
-    assert not r.localized or r.eloc_final_m < 1.0
-    assert is_localized.__code__.co_varnames[:3] == ("cfg", "est", "position_ne_m")
+    if r.localized:
+        assert r.estimate_ne_m is not None
+        assert math.hypot(r.path_ne_m[-1][0] - r.estimate_ne_m[0],
+                          r.path_ne_m[-1][1] - r.estimate_ne_m[1]) < paper_cfg.termination.radius_m
 
 
 def test_without_fim_runs_and_differs(paper_cfg) -> None:  # type: ignore[no-untyped-def]
