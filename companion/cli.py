@@ -1,5 +1,4 @@
-"""The ``companion`` command line: ``sim``, ``bench`` (and, as they land, ``run``, ``demo``,
-``replay``, ``paper``).
+"""The ``companion`` command line: ``run``, ``demo``, ``sim``, ``paper``, ``replay``, ``bench``.
 
 The CLI prints for people (progress, a summary) and writes machine-readable JSON where asked
 with ``--json``. Library modules only log.
