@@ -258,28 +258,23 @@ class Task:
 
 
 class RunExecutor:
-    """Runs tasks with planners built once per (row, sigma); one per worker process."""
+    """Runs tasks with one planner per row, built once per worker process.
 
-    _MAX_PLANNERS = 6
+    The measurement noise is an NLP parameter carried by every plan request, so the planner of
+    a row serves every sigma of scenario B.
+    """
 
     def __init__(self, variant_cfgs: dict[str, Config]) -> None:
         self.variant_cfgs = variant_cfgs
-        self._planners: dict[tuple[str, float], Any] = {}
+        self._planners: dict[str, Any] = {}
 
     def planner(self, variant: str, cfg: Config) -> Any:
         from companion.planner import Planner
 
-        key = (variant, cfg.measurement.sigma_m)
-        p = self._planners.get(key)
+        p = self._planners.get(variant)
         if p is None:
-            if len(self._planners) >= self._MAX_PLANNERS:
-                # Evict the oldest planner of another sigma; the scenario-A ones are reused most.
-                for k in self._planners:
-                    if k[1] != SCENARIO_A_SIGMA_M:
-                        del self._planners[k]
-                        break
             p = Planner(cfg)
-            self._planners[key] = p
+            self._planners[variant] = p
         return p
 
     def run(self, task: Task) -> tuple[RunRecord, RunTiming, FigureRun | None]:
@@ -321,8 +316,8 @@ _WORKER: RunExecutor | None = None
 def _init_worker(variant_cfgs: dict[str, Config]) -> None:
     global _WORKER  # noqa: PLW0603 - per-process state of a pool worker, set once by the initializer
     _WORKER = RunExecutor(variant_cfgs)
-    for variant, cfg in variant_cfgs.items():  # the scenario-A planners, built up front
-        _WORKER.planner(variant, replace_path(cfg, "measurement.sigma_m", SCENARIO_A_SIGMA_M))
+    for variant, cfg in variant_cfgs.items():  # the rows' planners, built up front
+        _WORKER.planner(variant, cfg)
 
 
 def _run_in_worker(task: Task) -> tuple[RunRecord, RunTiming, FigureRun | None]:

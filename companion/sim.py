@@ -207,7 +207,9 @@ def make_request(cfg: Config, planner: Planner, t_s: float, pos: FloatArray, vel
         sigma_est_m=0.0 if explore else own_sigma(est),
         density_params=dens.fixed_size_parameters(cfg.density.max_order),
         altitude_m=altitude_m, previous=None if explore else previous, explore=explore,
-        alternative_ne=_alternative_of(est) if not explore else None)
+        alternative_ne=_alternative_of(est) if not explore else None,
+        measurement_sigma=cfg.measurement.rss.sigma_db if cfg.measurement.kind == "rss"
+        else cfg.measurement.sigma_m)
 
 
 def simulate(cfg: Config, target_ne_m: tuple[float, float], seed: int, *,
