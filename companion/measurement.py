@@ -181,6 +181,14 @@ class MeasurementModel(Protocol):
         ...
 
 
+def _checked(model: MeasurementModel, z: float) -> float:
+    """``z`` as a float, or InputError with the model's reason for rejecting it."""
+    reason = model.reject_reason(z)
+    if reason is not None:
+        raise InputError(reason)
+    return float(z)
+
+
 def _require_positive(name: str, value: float) -> None:
     if not math.isfinite(value) or value <= 0.0:
         raise ValueError(f"{name} must be finite and > 0, got {value!r}")
@@ -229,10 +237,7 @@ class RangeModel:
         return None
 
     def check(self, z: float) -> float:
-        reason = self.reject_reason(z)
-        if reason is not None:
-            raise InputError(reason)
-        return float(z)
+        return _checked(self, z)
 
     def to_range(self, z: float) -> float:
         return float(z)
@@ -320,10 +325,7 @@ class RssModel:
         return None
 
     def check(self, z: float) -> float:
-        reason = self.reject_reason(z)
-        if reason is not None:
-            raise InputError(reason)
-        return float(z)
+        return _checked(self, z)
 
     def to_range(self, z: float) -> float:
         # invert z = P0 − 10 n log10(d/d0):  d = d0 · 10^((P0 − z) / (10 n))
