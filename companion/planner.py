@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -129,7 +130,7 @@ class PlanResult:
 
 
 class Planner:
-    """Paper Problem 2, parametric, built once. Not thread-safe: one solve at a time."""
+    """Paper Problem 2, parametric, built once. One solve at a time: :meth:`plan` serialises callers."""
 
     def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
@@ -147,6 +148,9 @@ class Planner:
         self.a_max = cfg.vehicle.max_accel_m_s2
         self.n_obs = len(area.obstacles)
         self.var_goal = (GOAL_FRACTION * cfg.termination.max_sigma_m) ** 2
+        # A CasADi solver is not safe to call from two threads at once (it aborts the process):
+        # the mission's final move and a replan still running in the executor both call plan().
+        self._lock = threading.Lock()
         self._build()
         self._prev_sol: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
@@ -404,7 +408,13 @@ class Planner:
         return np.concatenate([[T0], free[:, 0], free[:, 1]])
 
     def plan(self, req: PlanRequest) -> PlanResult:
-        """Solve one replan. Never raises for a solver failure; falls back and reports."""
+        """Solve one replan. Never raises for a solver failure; falls back and reports.
+
+        Thread-safe: concurrent calls are served one after the other."""
+        with self._lock:
+            return self._plan(req)
+
+    def _plan(self, req: PlanRequest) -> PlanResult:
         p0, v0 = self._clamp_start(req)
         try:
             params = self._params(req, v0)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -255,3 +256,31 @@ def test_measurement_sigma_is_a_parameter_not_a_rebuild() -> None:
     b = pl.plan(dataclasses.replace(req, measurement_sigma=2.0))
     assert a.ok and b.ok
     assert a.terms["fim"] != pytest.approx(b.terms["fim"])
+
+
+def test_concurrent_plan_calls_are_served_one_at_a_time(planner: Planner) -> None:
+    """The mission's final move can call plan() while a replan still runs in the executor;
+    two simultaneous calls into one CasADi solver abort the whole process. With the lock each
+    thread gets the same answer as a solve on its own."""
+    cfg = planner.cfg
+    rng = np.random.default_rng(7)
+    reqs = [random_request(rng, planner, cfg) for _ in range(4)]
+    alone = [planner.plan(r) for r in reqs]
+    results: dict[int, list[np.ndarray]] = {i: [] for i in range(len(reqs))}
+    start = threading.Barrier(len(reqs))
+
+    def worker(i: int) -> None:
+        start.wait()
+        for _ in range(3):
+            results[i].append(planner.plan(reqs[i]).trajectory.control_points)
+
+    threads = [threading.Thread(target=worker, args=(i,)) for i in range(len(reqs))]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(timeout=120)
+    assert not any(th.is_alive() for th in threads)
+    for i, res in enumerate(alone):
+        assert len(results[i]) == 3
+        for cp in results[i]:
+            np.testing.assert_allclose(cp, res.trajectory.control_points, rtol=1e-9, atol=1e-9)
