@@ -40,7 +40,10 @@ measurement:
   rate_hz: 2.0
 termination:
   radius_m: 1.0
-  max_sigma_m: 0.5
+  # 1-sigma radius (major axis) of the estimate at most r_t / 3.7: then the target lies within
+  # r_t of the estimate with >= 99.9 % probability (2-D Gaussian, worst case isotropic:
+  # exp(-3.7^2 / 2) = 0.1 %). 0.5 (configs/paper.yaml) lets about 1 run in 100 end > r_t away.
+  max_sigma_m: 0.27
   max_time_s: 400.0
 mission:
   auto_takeoff: false         # wait for the pilot to arm, take off and switch to GUIDED

@@ -39,7 +39,10 @@ planner:
     ipopt: {mu_strategy: monotone, mu_init: 0.001}  # fewer iterations from a warm start
 termination:
   radius_m: 1.0             # r_t = 1 m
-  max_sigma_m: 0.5
+  # 1-sigma radius (major axis) of the estimate at most r_t / 3.7: then the target lies within
+  # r_t of the estimate with >= 99.9 % probability (2-D Gaussian, worst case isotropic:
+  # exp(-3.7^2 / 2) = 0.1 %). 0.5 (configs/paper.yaml) lets about 1 run in 100 end > r_t away.
+  max_sigma_m: 0.27
   max_time_s: 400.0         # t_max = 400 s (Table I)
   min_measurements: 10
 link:                       # the bundled mock: `sitl-mock --connect udpout:127.0.0.1:14540`

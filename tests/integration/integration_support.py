@@ -21,6 +21,9 @@ AUTOPILOT_COMPONENT = 1
 # Companion modes as the autopilots encode them (independent of companion/mavlink/autopilot.py):
 # PX4 custom_mode = sub << 24 | main << 16, OFFBOARD is main mode 6; ArduCopter GUIDED is 4.
 COMPANION_CUSTOM_MODE = {"px4": 6 << 16, "ardupilot": 4}
+# The true error of a localized estimate stays under this many of its reported 1-sigma radii
+# (see MissionRun.assert_error_within_reported_uncertainty).
+ERROR_SIGMAS = 4.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,6 +118,24 @@ class MissionRun:
         assert pos, "no LOCAL_POSITION_NED in the tlog"
         f = min(pos, key=lambda f: abs(f.t - t))
         return float(f.msg.x), float(f.msg.y)
+
+    # ---------------------------------------------------------------- checks of the outcome
+
+    def assert_error_within_reported_uncertainty(self) -> None:
+        """The final estimate is within r_t of the truth, and its error agrees with the
+        uncertainty the companion itself reported.
+
+        ``localized`` needs the estimate's 1-sigma radius (major axis) under
+        ``termination.max_sigma_m``, r_t / 3.7 in configs/default.yaml, so that honest noise
+        ends a run more than r_t from the truth about once in 1000 runs, and more than
+        ``ERROR_SIGMAS`` reported sigmas away about once in 10^4. A mirror-branch fix, a biased
+        range/position pairing or an overconfident covariance fails one or the other.
+        """
+        rep = self.report
+        err, sigma = rep["estimate_error_m"], rep["estimate"]["sigma_m"]
+        assert sigma <= self.cfg.termination.max_sigma_m, rep["estimate"]
+        assert err < self.cfg.termination.radius_m, (err, rep["estimate"])
+        assert err < ERROR_SIGMAS * sigma, (err, rep["estimate"])
 
     # ---------------------------------------------------------------- checks at the mock
 

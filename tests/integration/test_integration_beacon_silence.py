@@ -70,5 +70,5 @@ def test_beacon_silence_finishes_the_plan_holds_and_recovers(run_mission) -> Non
 
     rep = run.report
     assert rep["localized"] is True, rep["reason"]
-    assert rep["estimate_error_m"] < run.cfg.termination.radius_m
+    run.assert_error_within_reported_uncertainty()
     run.assert_setpoints_safe()

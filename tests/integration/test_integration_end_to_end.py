@@ -25,7 +25,7 @@ def test_mission_localizes_the_target_within_limits(run_mission, flavor: str) ->
     assert rep["flavour"] == flavor
     assert rep["time_to_localize_s"] is not None
     assert 0.0 < rep["time_to_localize_s"] < run.cfg.termination.max_time_s
-    assert rep["estimate_error_m"] < r_t
+    run.assert_error_within_reported_uncertainty()
     est = rep["estimate"]
     assert math.hypot(est["north_m"] - target[0], est["east_m"] - target[1]) == pytest.approx(
         rep["estimate_error_m"])

@@ -35,7 +35,7 @@ def _transitions(run: MissionRun) -> list[tuple[str, str, str]]:
 def _assert_localized(run: MissionRun) -> None:
     rep = run.report
     assert rep["localized"] is True, (rep["reason"], _transitions(run))
-    assert rep["estimate_error_m"] < run.cfg.termination.radius_m
+    run.assert_error_within_reported_uncertainty()
     est = rep["estimate"]
     assert math.hypot(est["north_m"] - TARGET[0], est["east_m"] - TARGET[1]) == pytest.approx(
         rep["estimate_error_m"])

@@ -48,5 +48,5 @@ def test_link_loss_stops_streaming_and_reacquires(run_mission, flavor: str) -> N
     assert any(p["t"] > back["t"] and p["ok"] for p in run.kind("plan"))
     rep = run.report
     assert rep["localized"] is True, rep["reason"]
-    assert rep["estimate_error_m"] < run.cfg.termination.radius_m
+    run.assert_error_within_reported_uncertainty()
     run.assert_setpoints_safe()
