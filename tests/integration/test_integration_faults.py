@@ -49,8 +49,8 @@ def _assert_localized(run: MissionRun) -> None:
     ("px4", ["--latency-ms=200"]),
     ("px4", ["--duplicate=0.3"]),
     ("px4", ["--reorder=0.3"]),
-    # 10 % here, not 20 %: with 200 ms each way on top, a command's 4 attempts (link.command_retries
-    # is not wired yet: always 3 retries) all lose the command or its ACK ~2 % of the time at 20 %
+    # 10 % here, not 20 %: with 200 ms each way on top, a command's 4 attempts (the default
+    # link.command_retries = 3) all lose the command or its ACK ~2 % of the time at 20 %
     ("ardupilot", ["--loss=0.1", "--latency-ms=200"]),
 ], ids=["loss", "latency", "duplicate", "reorder", "ardupilot-loss-latency"])
 def test_degraded_link_still_localizes_within_limits(run_mission, flavor: str, flags: list[str]) -> None:
