@@ -49,12 +49,17 @@ def _assert_localized(run: MissionRun) -> None:
     ("px4", ["--latency-ms=200"]),
     ("px4", ["--duplicate=0.3"]),
     ("px4", ["--reorder=0.3"]),
-    # 10 % here, not 20 %: with 200 ms each way on top, a command's 4 attempts (the default
-    # link.command_retries = 3) all lose the command or its ACK ~2 % of the time at 20 %
     ("ardupilot", ["--loss=0.1", "--latency-ms=200"]),
 ], ids=["loss", "latency", "duplicate", "reorder", "ardupilot-loss-latency"])
 def test_degraded_link_still_localizes_within_limits(run_mission, flavor: str, flags: list[str]) -> None:
-    run = run_mission(flavor, target=TARGET, seed=4, mock_extra=flags, overrides=SHORT)
+    overrides = dict(SHORT)
+    if any(f.startswith("--loss=") for f in flags):
+        # configured as for a lossy radio: at 20 % loss each way a command and its ACK both get
+        # through 64 % of the time, so the default 4 attempts all fail 1.7 % of the time (a
+        # mission sends about ten commands; most, not all, are confirmed by HEARTBEAT as well);
+        # 7 attempts fail 0.08 % of the time
+        overrides["link.command_retries"] = 6
+    run = run_mission(flavor, target=TARGET, seed=4, mock_extra=flags, overrides=overrides)
     _assert_localized(run)
     run.assert_setpoints_safe()
     # the fault really acted on this run, as the companion's own log shows it
