@@ -128,7 +128,7 @@ class MissionRun:
         ``localized`` needs the estimate's 1-sigma radius (major axis) under
         ``termination.max_sigma_m``, r_t / 3.7 in configs/default.yaml, so that honest noise
         ends a run more than r_t from the truth about once in 1000 runs, and more than
-        ``ERROR_SIGMAS`` reported sigmas away about once in 10^4. A mirror-branch fix, a biased
+        ``ERROR_SIGMAS`` reported sigmas away at most 3 times in 10^4. A mirror-branch fix, a biased
         range/position pairing or an overconfident covariance fails one or the other.
         """
         rep = self.report
