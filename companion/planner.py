@@ -27,6 +27,7 @@ dwarfs the others whatever the units and the mission phase:
                                                  v = tr((I_prior + I_plan)^-1) / sigma_goal^2
       + w5 ||p(t_f) - p_hat||^2 / (2 (sigma_hat^2 + r_t^2))      (terminal pull to the estimate)
       - w4 log(1 + D / 9) / 2     (only while the estimate is ambiguous)
+      + w4 L / (1 + exp(D / 2))   (only on the first leg, D about the leg's mirror pair)
 with T_ref = :data:`T_REF_S`, sigma_goal = ``termination.max_sigma_m`` and I_plan the FIM of
 the planned points, each standing for rate * T / K measurements. The information term is the
 A-optimal criterion on the *posterior* (I_prior = inverse of the estimator's covariance): while
@@ -43,7 +44,11 @@ certain enough flies the small loop that makes it so instead of hovering where a
 measurement carries no horizontal information. While the estimator reports a mirror ambiguity,
 D is the expected chi^2 between the two candidates' predicted measurements along the plan: the
 FIM about one candidate cannot see that a path along the line of symmetry tells them apart
-no better than standing still.
+no better than standing still. On the first leg (only a range circle is known, see
+``companion.sim.exploration_point``) the leg flies straight on, and with the FIM term it also
+prices the chance of the first replan picking the wrong one of a mirror pair across the leg
+(L = :data:`MISIDENTIFY_COST`, D the pair's expected chi^2): a bend of a few decimetres is then
+worth its cost, and the first replan already knows on which side of the leg the target is.
 """
 
 from __future__ import annotations
@@ -84,6 +89,14 @@ DISCRIMINATION_CHI2 = 9.0
 candidates' costs differ by less than this chi^2 (its ``ambiguity_chi2``)."""
 
 
+MISIDENTIFY_COST = 2.0
+"""Cost (in units of T_REF_S of flight) of the first replan picking the wrong one of the first
+leg's mirror pair; the first leg's term is this times the probability of that mistake,
+1 / (1 + exp(D / 2)) for an expected chi^2 D between the two (the likelihood ratio of the pair
+is exp(-chi^2 / 2)). It saturates: once D is ~15 the bend costs more than it still gains, so
+the leg bends just enough (a few decimetres at sigma = 0.1 m), not as far as a log would."""
+
+
 def _predicted(points: Any, target: Any, alt: Any, kind: str, n: float) -> Any:
     """Predicted measurements (up to a constant) at ``points`` for a target: slant range, or
     the RSS path-loss term -10 n log10(r) (P0 cancels in differences)."""
@@ -115,6 +128,9 @@ class PlanRequest:
     explore: bool = False  # fly to ``estimate_ne_m`` only (no FIM/density terms): first leg
     measurement_sigma: float | None = None  # noise of the measurements (m or dB); None: config
     alternative_ne: FloatArray | None = None  # mirror candidate of an ambiguous estimate
+    # first leg only: two points the leg should tell apart (rows), e.g. the two abeam points of
+    # the range circle, which a straight leg cannot; None: a leg that only flies on
+    explore_pair_ne: FloatArray | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -169,8 +185,8 @@ class Planner:
         dens = ca.SX.sym("dens", 2, self.max_order)
         alt = ca.SX.sym("alt")
         fsc = ca.SX.sym("fsc")  # FIM gain / sigma^2 of the measurement model (per replan)
-        w = ca.SX.sym("w", 6)
-        palt = ca.SX.sym("palt", 2)  # the mirror candidate of an ambiguous estimate
+        w = ca.SX.sym("w", 7)
+        pair = ca.SX.sym("pair", 2, 2)  # the two hypotheses to tell apart (rows)
         obs = ca.SX.sym("obs", max(self.n_obs, 1), 3)  # north, east, keep-out radius
 
         c1 = p0 + v0 * T / m
@@ -228,8 +244,8 @@ class Planner:
             excess = _softplus(var_ratio - 1.0, 8.0)  # ~ max(0, v - 1): free below the goal
             dist2 = ca.sumsqr(end.T - phat)
             # expected chi^2 between the two mirror hypotheses from the planned measurements
-            g_best = _predicted(pts, phat, alt, h.kind, h.rss.path_loss_exponent)
-            g_alt = _predicted(pts, palt, alt, h.kind, h.rss.path_loss_exponent)
+            g_best = _predicted(pts, pair[0, :], alt, h.kind, h.rss.path_loss_exponent)
+            g_alt = _predicted(pts, pair[1, :], alt, h.kind, h.rss.path_loss_exponent)
             disc = n_meas * fsc / unit.gain * ca.sumsqr(g_best - g_alt)
             cost_terms = {
                 "time": w[0] * T / T_REF_S,
@@ -239,12 +255,15 @@ class Planner:
                                + VARIANCE_EXCESS_WEIGHT * excess / (1.0 + excess / EXCESS_CAP)),
                 "estimate": w[4] * dist2 / (2.0 * sig2),
                 "discriminate": -w[5] * 0.5 * ca.log(1.0 + disc / DISCRIMINATION_CHI2),
+                # first leg: the expected cost of telling the wrong one of the pair
+                "misidentify": w[6] / (1.0 + ca.exp(ca.fmin(disc / 2.0, 50.0))),
             }
         f = sum(cost_terms.values())
 
         x = ca.vertcat(T, ca.reshape(free, -1, 1))
         p = ca.vertcat(ca.reshape(p0, -1, 1), ca.reshape(v0, -1, 1), phat, info, sig2,
-                       ca.reshape(dens, -1, 1), alt, fsc, w, palt, ca.reshape(obs, -1, 1))
+                       ca.reshape(dens, -1, 1), alt, fsc, w, ca.reshape(pair, -1, 1),
+                       ca.reshape(obs, -1, 1))
         self._n_p = p.shape[0]
         sc = cfg.planner.solver
         opts: dict[str, Any] = {
@@ -273,8 +292,8 @@ class Planner:
         wc = cfg.planner.faithful_weights if self.faithful else cfg.planner.weights
         fim_w = wc.fim if cfg.planner.fim else 0.0
         estimate_w = 0.0 if self.faithful else 1.0
-        self._weights = np.array([wc.time, wc.accel, wc.density, fim_w, estimate_w, 0.0], dtype=float)
-        self._explore_weights = np.array([wc.time, wc.accel, 0.0, 0.0, 1.0, 0.0], dtype=float)
+        self._weights = np.array([wc.time, wc.accel, wc.density, fim_w, estimate_w, 0.0, 0.0], dtype=float)
+        self._explore_weights = np.array([wc.time, wc.accel, 0.0, 0.0, 1.0, 0.0, 0.0], dtype=float)
         self._discriminate_w = 0.0 if self.faithful or not cfg.planner.fim else wc.fim
         obs_arr = np.array([[o.north_m, o.east_m, o.radius_m + area.safe_distance_m]
                             for o in area.obstacles] or [[1e6, 1e6, 0.0]], dtype=float)
@@ -290,23 +309,32 @@ class Planner:
             [info[0, 0], info[0, 1], info[1, 1]], [req.sigma_est_m**2 + r_t**2],
             np.asarray(req.density_params, float).reshape(-1, order="F"), [req.altitude_m],
             [self._fim_gain / self._measurement_sigma(req) ** 2],
-            self._request_weights(req), self._alternative(req), self._obs.reshape(-1, order="F"),
+            self._request_weights(req), self._pair(req).reshape(-1, order="F"),
+            self._obs.reshape(-1, order="F"),
         ])
 
     def _request_weights(self, req: PlanRequest) -> np.ndarray:
-        if req.explore:
-            return self._explore_weights
-        if req.alternative_ne is None:
-            return self._weights
-        w = self._weights.copy()
-        w[5] = self._discriminate_w
+        w = (self._explore_weights if req.explore else self._weights).copy()
+        if req.explore and req.explore_pair_ne is not None:
+            w[6] = self._discriminate_w * MISIDENTIFY_COST
+        elif not req.explore and req.alternative_ne is not None:
+            w[5] = self._discriminate_w
         return w
 
     @staticmethod
-    def _alternative(req: PlanRequest) -> np.ndarray:
+    def _pair(req: PlanRequest) -> np.ndarray:
+        """The two hypotheses of the discrimination term (rows); the same point twice: none."""
+        phat = np.asarray(req.estimate_ne_m, dtype=float)
+        if req.explore:
+            if req.explore_pair_ne is None:
+                return np.vstack([phat, phat])
+            pair = np.asarray(req.explore_pair_ne, dtype=float)
+            if pair.shape != (2, 2):
+                raise ValueError(f"explore_pair_ne must have shape (2, 2), got {pair.shape}")
+            return pair
         if req.alternative_ne is None:
-            return np.asarray(req.estimate_ne_m, dtype=float)
-        return np.asarray(req.alternative_ne, dtype=float)
+            return np.vstack([phat, phat])
+        return np.vstack([phat, np.asarray(req.alternative_ne, dtype=float)])
 
     def _measurement_sigma(self, req: PlanRequest) -> float:
         if req.measurement_sigma is not None:
@@ -405,6 +433,15 @@ class Planner:
         c1 = p0 + v0 * T0 / m
         s = np.linspace(0.0, 1.0, m)[1:]
         free = c1[None, :] + s[:, None] * (target - c1)[None, :]
+        if req.explore and req.explore_pair_ne is not None and self._discriminate_w > 0:
+            # a straight leg is a saddle of the discrimination term (left and right mirror each
+            # other): start from a slight bend towards the first of the pair
+            side = np.asarray(req.explore_pair_ne, dtype=float)[0] - p0
+            chord = (target - p0) / dist
+            lateral = side - float(side @ chord) * chord
+            norm = float(np.hypot(*lateral))
+            if norm > 1e-6:
+                free = free + (0.5 * np.sin(np.pi * s))[:, None] * (lateral / norm)[None, :]
         return np.concatenate([[T0], free[:, 0], free[:, 1]])
 
     def plan(self, req: PlanRequest) -> PlanResult:

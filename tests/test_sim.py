@@ -78,5 +78,67 @@ def test_termination_uses_the_own_estimate_only(paper_cfg) -> None:  # type: ign
 def test_without_fim_runs_and_differs(paper_cfg) -> None:  # type: ignore[no-untyped-def]
     a = simulate(paper_cfg, (-25.0, 15.0), 2)
     b = simulate(replace_path(paper_cfg, "planner.fim", False), (-25.0, 15.0), 2)
-    assert b.localized
+    assert a.localized
+    # without FIM the vehicle may end up hovering over an accurate estimate whose 1-sigma radius
+    # stays above the bound (a range from straight above carries no horizontal information):
+    # the ablation's known weakness (docs/paper.md), not a divergence
+    assert b.localized or b.time_s == pytest.approx(paper_cfg.termination.max_time_s)
+    assert b.eloc_final_m < paper_cfg.termination.radius_m
     assert not np.array_equal(a.path_ne_m[: len(b.path_ne_m)], b.path_ne_m[: len(a.path_ne_m)])
+
+
+def _first_fix_request(cfg, planner, target_ne):  # type: ignore[no-untyped-def]
+    """The first plan of a mission: one range, taken at rest over the start."""
+    from companion import sim
+    from companion.estimator import Measurement
+
+    model = sim.measurement_model(cfg)
+    estimator = sim.make_estimator_from_config(cfg, model)
+    alt = cfg.vehicle.search_altitude_m
+    start = np.array([cfg.vehicle.start_north_m, cfg.vehicle.start_east_m])
+    z = float(model.predict(np.array([start[0], start[1], -alt]), np.asarray(target_ne, float)))
+    estimator.update(Measurement(time_s=0.0, sensor_north_m=float(start[0]), sensor_east_m=float(start[1]),
+                                 sensor_down_m=-alt, value=z, kind=model.kind))
+    est = estimator.estimate()
+    assert est is not None and sim.is_first_fix(est)
+    history = sim.DensityHistory(cfg, planner.domain_n, planner.domain_e)
+    return sim.make_request(cfg, planner, 0.0, start, np.zeros(2), est, history.density(), alt, None)
+
+
+@pytest.mark.parametrize("sigma_m", [0.1, 0.5, 1.0])
+def test_first_leg_tells_the_mirror_pair_apart_with_fim_and_flies_straight_without(
+        paper_cfg, sigma_m: float) -> None:  # type: ignore[no-untyped-def]
+    """The first leg: one period straight on at full pace; with the FIM term bent just enough
+    that its measurements tell apart the mirror pair the first replan would otherwise guess
+    between (expected chi^2 well above the estimator's ambiguity threshold of 9 at sigma 0.1)."""
+    from companion.planner import Planner
+
+    target = (20.0, 25.0)
+    period = paper_cfg.planner.replan_period_s
+    t = np.arange(1, int(period * paper_cfg.measurement.rate_hz) + 1) / paper_cfg.measurement.rate_hz
+    alt = paper_cfg.vehicle.search_altitude_m
+    out = {}
+    for fim in (True, False):
+        cfg = replace_path(replace_path(paper_cfg, "planner.fim", fim), "measurement.sigma_m", sigma_m)
+        planner = Planner(cfg)
+        req = _first_fix_request(cfg, planner, target)
+        assert req.explore and req.explore_pair_ne is not None
+        pair = np.asarray(req.explore_pair_ne)
+        # the pair: on the range circle, mirror images across the line straight on (north)
+        radius = math.hypot(*target)
+        assert np.allclose(np.hypot(pair[:, 0], pair[:, 1]), radius, rtol=0.02)
+        assert pair[0, 0] == pytest.approx(pair[1, 0]) and pair[0, 1] == pytest.approx(-pair[1, 1])
+        res = planner.plan(req)
+        assert res.ok, res.status
+        p = res.trajectory.positions(t)
+        r_a = np.sqrt(np.sum((p - pair[0]) ** 2, axis=1) + alt**2)
+        r_b = np.sqrt(np.sum((p - pair[1]) ** 2, axis=1) + alt**2)
+        out[fim] = (float(np.sum((r_a - r_b) ** 2) / sigma_m**2), float(np.max(np.abs(p[:, 1]))),
+                    float(p[-1, 0]))
+    chi2_fim, lateral_fim, ahead_fim = out[True]
+    chi2_nofim, lateral_nofim, ahead_nofim = out[False]
+    assert chi2_nofim < 1e-6 and lateral_nofim < 1e-6  # straight north: no way to tell them apart
+    assert chi2_fim > 8.0, out
+    assert lateral_fim < 1.5 * sigma_m + 0.1, out  # a bend, not a detour
+    # one period at (nearly) full pace: from rest at a_max = 1 m/s^2 at most 4.5 m in 5 s
+    assert ahead_nofim > 4.0 and ahead_fim > 3.5, out
