@@ -47,8 +47,8 @@ FIM about one candidate cannot see that a path along the line of symmetry tells 
 no better than standing still. On the first leg (only a range circle is known, see
 ``companion.sim.exploration_point``) the leg flies straight on, and with the FIM term it also
 prices the chance of the first replan picking the wrong one of a mirror pair across the leg
-(L = :data:`MISIDENTIFY_COST`, D the pair's expected chi^2): a bend of a few decimetres is then
-worth its cost, and the first replan already knows on which side of the leg the target is.
+(L = :data:`MISIDENTIFY_COST`, D the pair's expected chi^2): a bend of about a decimetre (at
+sigma = 0.1 m) is then worth its cost, and the first replan mostly picks the right side of the leg.
 """
 
 from __future__ import annotations
@@ -94,7 +94,12 @@ MISIDENTIFY_COST = 2.0
 leg's mirror pair; the first leg's term is this times the probability of that mistake,
 1 / (1 + exp(D / 2)) for an expected chi^2 D between the two (the likelihood ratio of the pair
 is exp(-chi^2 / 2)). It saturates: once D is ~15 the bend costs more than it still gains, so
-the leg bends just enough (a few decimetres at sigma = 0.1 m), not as far as a log would."""
+the leg bends just enough by its own measure (about 0.1 m at sigma = 0.1 m, 1 m at sigma = 1 m),
+not as far as a log would. The measure holds the pair fixed across the line straight on, so part
+of the bend only turns the leg: against the mirror across the leg as flown, the evidence is an
+expected chi^2 of 3-5 for a target 45-90 degrees off the leg at sigma = 0.1 m, enough for the
+first replan to pick the right side in most runs instead of half. (A pair carried along the
+leg's own chord bends more, chi^2 12-20, but did worse in scenario B; docs/paper.md.)"""
 
 
 def _predicted(points: Any, target: Any, alt: Any, kind: str, n: float) -> Any:

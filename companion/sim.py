@@ -215,10 +215,10 @@ def explore_pair(cfg: Config, pos: FloatArray, vel: FloatArray, est: Estimate,
     """A mirror pair of the range circle across the first leg (rows: right, left of it).
 
     A straight leg cannot tell a target from its mirror image across the line of travel. The
-    planner with its information term bends the leg until its measurements tell this pair apart
-    (``PlanRequest.explore_pair_ne``), so that the first replan already knows on which side the
-    target is; without the FIM term the leg stays straight and the first replan picks one of two
-    equally likely candidates. The pair lies at :data:`EXPLORE_PAIR_BEARING_DEG` either side of
+    planner with its information term bends the leg so that its measurements tell this pair
+    apart (``PlanRequest.explore_pair_ne``), and the first replan mostly picks the right side;
+    without the FIM term the leg stays straight and the first replan picks one of two equally
+    likely candidates. The pair lies at :data:`EXPLORE_PAIR_BEARING_DEG` either side of
     straight on: a pair at bearing phi is 2 R sin(phi) apart and a small bend separates their
     ranges by a part proportional to sin(phi), so the pair at 45 degrees asks for twice the
     bend that tells the pair abeam apart, and covers the half of the circle where a wrong pick

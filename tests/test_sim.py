@@ -108,9 +108,10 @@ def _first_fix_request(cfg, planner, target_ne):  # type: ignore[no-untyped-def]
 @pytest.mark.parametrize("sigma_m", [0.1, 0.5, 1.0])
 def test_first_leg_tells_the_mirror_pair_apart_with_fim_and_flies_straight_without(
         paper_cfg, sigma_m: float) -> None:  # type: ignore[no-untyped-def]
-    """The first leg: one period straight on at full pace; with the FIM term bent just enough
-    that its measurements tell apart the mirror pair the first replan would otherwise guess
-    between (expected chi^2 well above the estimator's ambiguity threshold of 9 at sigma 0.1)."""
+    """The first leg: one period straight on at full pace; with the FIM term bent so that its
+    measurements tell apart the mirror pair across the line straight on (the term's own measure),
+    and give evidence against the target's mirror image across the leg as flown (what the
+    estimator's multi-start faces at the first replan); without it, straight and blind to both."""
     from companion.planner import Planner
 
     target = (20.0, 25.0)
@@ -133,12 +134,22 @@ def test_first_leg_tells_the_mirror_pair_apart_with_fim_and_flies_straight_witho
         p = res.trajectory.positions(t)
         r_a = np.sqrt(np.sum((p - pair[0]) ** 2, axis=1) + alt**2)
         r_b = np.sqrt(np.sum((p - pair[1]) ** 2, axis=1) + alt**2)
+        # the target against its mirror across the principal axis of the leg's sensor positions
+        pts = np.vstack([[0.0, 0.0], p])
+        centre = pts.mean(axis=0)
+        axis = np.linalg.eigh(np.cov((pts - centre).T))[1][:, -1]
+        d = np.asarray(target) - centre
+        mirror = centre + 2.0 * float(d @ axis) * axis - d
+        r_t = np.sqrt(np.sum((p - np.asarray(target)) ** 2, axis=1) + alt**2)
+        r_m = np.sqrt(np.sum((p - mirror) ** 2, axis=1) + alt**2)
         out[fim] = (float(np.sum((r_a - r_b) ** 2) / sigma_m**2), float(np.max(np.abs(p[:, 1]))),
-                    float(p[-1, 0]))
-    chi2_fim, lateral_fim, ahead_fim = out[True]
-    chi2_nofim, lateral_nofim, ahead_nofim = out[False]
+                    float(p[-1, 0]), float(np.sum((r_t - r_m) ** 2) / sigma_m**2))
+    chi2_fim, lateral_fim, ahead_fim, mirror_fim = out[True]
+    chi2_nofim, lateral_nofim, ahead_nofim, mirror_nofim = out[False]
     assert chi2_nofim < 1e-6 and lateral_nofim < 1e-6  # straight north: no way to tell them apart
+    assert mirror_nofim < 1e-6
     assert chi2_fim > 8.0, out
+    assert mirror_fim > 0.5, out
     assert lateral_fim < 1.5 * sigma_m + 0.1, out  # a bend, not a detour
     # one period at (nearly) full pace: from rest at a_max = 1 m/s^2 at most 4.5 m in 5 s
     assert ahead_nofim > 4.0 and ahead_fim > 3.5, out
