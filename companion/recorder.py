@@ -5,12 +5,14 @@ mavlogdump): for each frame, an 8-byte big-endian timestamp in microseconds sinc
 the raw frame bytes. Frames of both directions go in one file, in the order they were seen.
 
 Durability: each frame (each JSON line) is handed to the OS with one unbuffered ``write``, so a
-``kill -9`` of the companion loses nothing already recorded (the page cache survives the process);
+``kill -9`` of the companion loses nothing already written (the page cache survives the process);
 ``fsync_interval_s`` additionally forces data to the disk at most that often, against power loss.
+The writes are made by a thread of each file, so the event loop never waits on the disk.
 """
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import enum
 import io
@@ -18,8 +20,11 @@ import json
 import logging
 import math
 import os
+import queue
 import struct
+import threading
 import time
+import weakref
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -35,7 +40,15 @@ _SIGNATURE_LEN = 13
 
 
 class _Durable:
-    """An unbuffered binary file with an optional bounded fsync interval."""
+    """An unbuffered binary file written by its own thread, with an optional fsync interval.
+
+    :meth:`write` only queues the bytes, so the caller (the event loop) never waits on the
+    disk: a write(2) into the page cache can block for 100 ms or more while the kernel
+    throttles a writer under write-back pressure (measured: one 88-116 ms setpoint gap per
+    mission while another process wrote to the same disk, none with the logs on tmpfs), and on
+    an SD card for much longer. The thread hands each item to the OS with one unbuffered write,
+    in order, normally within microseconds, so a ``kill -9`` loses at most what was still queued.
+    """
 
     def __init__(self, path: Path, fsync_interval_s: float | None, clock: Callable[[], float]) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -44,24 +57,79 @@ class _Durable:
         self._fsync_interval_s = fsync_interval_s
         self._clock = clock
         self._last_sync = clock()
+        self._queue: queue.Queue[bytes | None] = queue.Queue()
+        self._closed = False
+        self.failed_writes = 0
+        self._thread = threading.Thread(target=self._run, name=f"recorder:{path.name}", daemon=True)
+        self._thread.start()
+        _OPEN.add(self)
 
     def write(self, data: bytes) -> None:
-        view = memoryview(data)
-        while view:  # raw writes may be partial
-            written = self._file.write(view)
-            view = view[written or 0 :]
-        if self._fsync_interval_s is not None and self._clock() - self._last_sync >= self._fsync_interval_s:
-            self.sync()
+        """Queue ``data``; never blocks. Ignored (and logged) after :meth:`close`."""
+        if self._closed:
+            log.warning("%s: write after close ignored", self.path)
+            return
+        self._queue.put_nowait(bytes(data))
+
+    def flush(self) -> None:
+        """Wait until everything queued so far has been handed to the OS."""
+        self._queue.join()
+
+    def _run(self) -> None:
+        while True:
+            data = self._queue.get()
+            try:
+                if data is None:
+                    return
+                self._write_now(data)
+            finally:
+                self._queue.task_done()
+
+    def _write_now(self, data: bytes) -> None:
+        try:
+            view = memoryview(data)
+            while view:  # raw writes may be partial
+                written = self._file.write(view)
+                view = view[written or 0 :]
+            interval = self._fsync_interval_s
+            if interval is not None and self._clock() - self._last_sync >= interval:
+                self.sync()
+        except (OSError, ValueError) as exc:  # disk full, I/O error: keep flying, say so once
+            self.failed_writes += 1
+            if self.failed_writes == 1:
+                log.error("%s: recording failed (%s); later failures are counted only", self.path, exc)
 
     def sync(self) -> None:
         os.fsync(self._file.fileno())
         self._last_sync = self._clock()
 
     def close(self) -> None:
+        """Write out what is queued, then close the file. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._queue.put_nowait(None)
+        self._thread.join()
+        _OPEN.discard(self)
         if not self._file.closed:
             if self._fsync_interval_s is not None:
-                self.sync()
+                try:
+                    self.sync()
+                except OSError as exc:
+                    log.error("%s: final fsync failed (%s)", self.path, exc)
             self._file.close()
+        if self.failed_writes:
+            log.error("%s: %d writes failed", self.path, self.failed_writes)
+
+
+_OPEN: weakref.WeakSet[_Durable] = weakref.WeakSet()
+"""Recordings not closed yet: written out at interpreter exit (the writer threads are daemons)."""
+
+
+@atexit.register
+def _close_open_recordings() -> None:
+    for out in list(_OPEN):
+        out.close()
 
 
 class TlogWriter:
@@ -92,6 +160,10 @@ class TlogWriter:
         """Endpoint hook: both directions go into the one file (tlogs carry no direction)."""
         del direction
         self.write(raw, time_s)
+
+    def flush(self) -> None:
+        """Wait until every frame written so far is in the file."""
+        self._out.flush()
 
     def close(self) -> None:
         self._out.close()
@@ -182,6 +254,10 @@ class JsonlLog:
         record = {"t": self._clock(), "kind": kind, **{k: _jsonable(v) for k, v in fields.items()}}
         line = json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n"
         self._out.write(line.encode("utf-8"))
+
+    def flush(self) -> None:
+        """Wait until every record written so far is in the file."""
+        self._out.flush()
 
     def close(self) -> None:
         self._out.close()

@@ -51,7 +51,11 @@ def test_tlog_rewrite_of_a_recorded_log_is_byte_identical(tmp_path: Path, px4_lo
 
 
 def test_tlog_survives_kill_9(tmp_path: Path) -> None:
-    """A child writes frames and is SIGKILLed without closing: every frame is on disk."""
+    """A child writes frames and is SIGKILLed without closing: every frame is on disk.
+
+    The files are written by a thread of their own (the event loop never waits on the disk), so
+    what was queued in the very last moment may be lost; the promise is "at most the last
+    second" (README), and the child is killed one second after its last write."""
     path = tmp_path / "killed.tlog"
     code = (
         "import os, signal, sys\n"
@@ -60,6 +64,7 @@ def test_tlog_survives_kill_9(tmp_path: Path) -> None:
         "for i in range(100):\n"
         "    t.write(bytes([0xFD, 1, 0, 0, i, 1, 1, 0, 0, 0, 7, 0xAA, 0xBB]), 1.0 + i)\n"
         "    j.write('tick', i=i)\n"
+        "import time; time.sleep(1.0)\n"
         "os.kill(os.getpid(), signal.SIGKILL)\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[2], check=False)
