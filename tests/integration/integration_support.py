@@ -139,12 +139,15 @@ class MissionRun:
 
     # ---------------------------------------------------------------- checks at the mock
 
-    def assert_setpoints_safe(self) -> None:
-        """No NaN setpoint and none outside the limits or the search-area box, as the mock saw them."""
+    def assert_setpoints_safe(self, *, allow_rejected: int = 0) -> None:
+        """No NaN setpoint and none outside the limits or the search-area box, as the mock saw them.
+
+        ``allow_rejected``: setpoints the mock may refuse for its mode, not for their content
+        (ArduPilot ignores setpoints outside GUIDED, e.g. those in flight when it reboots)."""
         s, cfg = self.stats, self.cfg
         assert s["setpoints_received"] > 0
         assert s["setpoints_non_finite"] == 0, s
-        assert s["setpoints_rejected"] == 0, s
+        assert s["setpoints_rejected"] <= allow_rejected, s
         assert s["setpoints_unsupported_frame"] == 0, s
         assert s["max_commanded_horizontal_speed_m_s"] <= cfg.vehicle.max_speed_m_s * 1.01, s
         assert s["max_commanded_accel_m_s2"] <= cfg.vehicle.max_accel_m_s2 * 1.01, s

@@ -117,7 +117,11 @@ def test_autopilot_reboot_in_the_air_stops_commanding(run_mission, flavor: str) 
     texts = [text for t, text in run.statustexts() if t >= first.t]
     assert any("vehicle disarmed" in text for text in texts), texts
     assert not any("pilot took over" in text for text in texts), texts
-    run.assert_setpoints_safe()
+    # ArduPilot comes back from a reboot outside GUIDED and refuses the setpoints that reached it
+    # before the companion saw the new HEARTBEAT (1 Hz, so the reboot is at most a period before
+    # it) or within STOP_WITHIN_S after it; PX4 refuses none
+    in_flight = [f for f in sps if f.t > first.t - 1.0] if flavor == "ardupilot" else []
+    run.assert_setpoints_safe(allow_rejected=len(in_flight))
 
 
 GPS_LOSS = (20.0, 30.0)  # mock seconds
