@@ -8,7 +8,11 @@ and never waits on a solve; the supervisor task observes the vehicle and moves t
 of :mod:`companion.supervisor`, acting on each state it enters.
 
 Mission time is seconds since the mission started (``clock() - epoch``); events are stamped by
-the link with the same clock, so measurements and positions pair on one time base.
+the link with the same clock, so measurements and positions pair on one time base. The clock is
+monotonic: a companion board without a real-time clock has its wall clock set by NTP or gpsd
+after the service started, and a step of it must not drop positions, pair ranges with old
+positions or end the search at once. Wall-clock time is used only where it means something
+outside the process: signing timestamps and the stamps of the tlog and the mission log.
 
 Failsafes (issue #5):
 - planner exception, NaN or late solve: keep the previous plan; after
@@ -62,7 +66,9 @@ from companion.mavlink.events import (
     BeaconInputSpec,
     BeaconMeasurement,
     CommandAck,
+    Direction,
     ExtendedSysState,
+    GpsGlobalOrigin,
     HomePosition,
     LandedState,
     LocalPosition,
@@ -139,12 +145,14 @@ class MissionResult:
 class Mission:
     """One search mission over a MAVLink link. ``await Mission(cfg, ...).run()``."""
 
-    def __init__(self, cfg: Config, *, log_dir: Path, clock: Callable[[], float] = time.time,
+    def __init__(self, cfg: Config, *, log_dir: Path, clock: Callable[[], float] = time.monotonic,
+                 wall_clock: Callable[[], float] = time.time,
                  on_status: Callable[[Status], None] | None = None,
                  planner: Planner | None = None) -> None:
         self.cfg = cfg
         self.log_dir = log_dir
         self.clock = clock
+        self.wall_clock = wall_clock
         self.on_status = on_status
         self.epoch = clock()
         self._signing = spec_from_config(cfg.link.signing)  # a bad key file stops start-up here
@@ -215,15 +223,20 @@ class Mission:
     async def run(self) -> MissionResult:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         tlog = TlogWriter(self.log_dir / "flight.tlog")
-        self._jlog = JsonlLog(self.log_dir / "mission.jsonl")
+        self._jlog = JsonlLog(self.log_dir / "mission.jsonl", clock=self.wall_clock)
         self._event("config", config=as_dict(self.cfg))
         bc = self.cfg.beacon
         beacon = BeaconInputSpec(source=bc.source, range_name=bc.range_name, rss_name=bc.rss_name,
                                  component=bc.component, sensor_id=bc.sensor_id)
         lc = self.cfg.link
+        wall = self.wall_clock
+
+        def record(direction: Direction, raw: bytes, _t: float) -> None:
+            tlog.on_frame(direction, raw, wall())  # a tlog's stamps are Unix time, whatever the link's clock
+
         endpoint = Endpoint(system_id=lc.system_id, component_id=lc.component_id,
                             target_system=lc.target_system, target_component=lc.target_component,
-                            beacon=beacon, on_frame=tlog.on_frame, clock=self.clock, signing=self._signing)
+                            beacon=beacon, on_frame=record, clock=wall, signing=self._signing)
         try:
             async with Link(endpoint, lc.url, healthy=self._healthy,
                             link_timeout_s=lc.heartbeat_timeout_s, clock=self.clock) as link:
@@ -262,7 +275,14 @@ class Mission:
 
     async def _ingest_positions(self, link: Link) -> None:
         last_path_t = -1.0
-        with link.subscribe(LocalPosition, maxsize=256) as sub:
+        target = link.endpoint.target_system
+
+        def from_autopilot(p: LocalPosition) -> bool:
+            # a second vehicle or a simulator behind the same router must never move our track
+            ap_id = link.autopilot_id
+            return (p.system, p.component) == ap_id if ap_id is not None else p.system == target
+
+        with link.subscribe(LocalPosition, maxsize=256, predicate=from_autopilot) as sub:
             async for p in sub:
                 t = p.received_s - self.epoch
                 if self._last_boot_s is not None and p.time_boot_s < self._last_boot_s - REBOOT_BACKSTEP_S:
@@ -593,18 +613,30 @@ class Mission:
                 return
             trust = ap.position_trusted()
             home = self._link.latest(HomePosition) if self._link is not None else None
-            if trust.ok and home is not None:
-                self._origin = _origin_of(home)
+            origin = self._frame_origin(ap)
+            if trust.ok and home is not None and origin is not None:
+                self._origin = origin
                 if mc.auto_takeoff and not self._airborne():
+                    outside = self._outside_area()
+                    if outside is not None:
+                        self._reason = f"will not take off: {outside}"
+                        self._fire(Event.ABORT, "outside the area")
+                        return
                     self._fire(Event.AUTO_TAKEOFF, trust.reason)
                 else:
                     self._fire(Event.POSITION_OK, trust.reason)
                 return
-            if home is None and self._link is not None and int(self.now()) % 2 == 0:
-                with contextlib.suppress(CommandTimeout, CommandRejected):
-                    await self._link.request_message("HOME_POSITION", timeout_s=0.5)
+            if self._link is not None and int(self.now()) % 2 == 0:
+                for name, missing in (("HOME_POSITION", home is None), ("GPS_GLOBAL_ORIGIN", origin is None)):
+                    if missing:
+                        with contextlib.suppress(CommandTimeout, CommandRejected):
+                            await self._link.request_message(name, timeout_s=0.5)
             await asyncio.sleep(0.2)
-        self._reason = f"no trusted position within {mc.position_timeout_s:g} s"
+        if self._origin is None and self._link is not None and self._link.latest(HomePosition) is not None \
+                and ap.position_trusted().ok:
+            self._reason = f"no GPS_GLOBAL_ORIGIN (the EKF origin) within {mc.position_timeout_s:g} s"
+        else:
+            self._reason = f"no trusted position within {mc.position_timeout_s:g} s"
         self._fire(Event.ABORT, "no position")
 
     async def _do_wait_handover(self, ap: Autopilot) -> None:
@@ -612,11 +644,21 @@ class Mission:
         auto_takeoff / reengage after a link loss, take it ourselves."""
         mc = self.cfg.mission
         deadline = self.now() + mc.handover_timeout_s
+        warned = False
         while self.now() < deadline:
             if self._link_lost():
                 return
             hb = self._link.autopilot if self._link is not None else None
             if hb is not None and hb.armed and self._airborne():
+                outside = self._outside_area()
+                if outside is not None:  # a hold there would be a setpoint step to the area's edge
+                    if not warned:
+                        warned = True
+                        log.warning("no handover: %s", outside)
+                        self._event("warning", text=f"no handover: {outside}")
+                        self._statustext(f"fly into the area: {outside}"[:50], MAV_SEVERITY_WARNING)
+                    await asyncio.sleep(0.1)
+                    continue
                 if self._traj is None or not self._streaming:
                     self._hold_here()
                     self._streaming = True  # lets the pilot switch to OFFBOARD/GUIDED
@@ -657,7 +699,23 @@ class Mission:
     def _link_state_lost(self) -> bool:
         return self._link is not None and self._link.state is LinkState.LOST
 
+    def _outside_area(self) -> str | None:
+        """Why the vehicle may not be handed to the planner here: more than the geofence
+        margin outside the search area (the first setpoint would jump to the area's edge)."""
+        last = self.track.last
+        mc = self.cfg.mission
+        if last is None or self.cfg.area.contains(last.north_m, last.east_m, mc.geofence_margin_m):
+            return None
+        return (f"the vehicle is at N {last.north_m:.1f} m, E {last.east_m:.1f} m, outside the search "
+                f"area (+{mc.geofence_margin_m:g} m)")
+
     async def _do_engage(self, ap: Autopilot) -> None:
+        outside = self._outside_area()
+        if outside is not None:
+            self._streaming = False
+            self._reason = f"not engaged: {outside}"
+            self._fire(Event.ENGAGE_FAILED, "outside the area")
+            return
         if self._traj is None or not self._streaming:
             self._hold_here()
         self._streaming = True
@@ -754,6 +812,21 @@ class Mission:
         self._event("localized", north_m=est.north_m, east_m=est.east_m, sigma_m=est.sigma_m,
                     lat=lat, lon=lon)
 
+    def _frame_origin(self, ap: Autopilot) -> tuple[float, float, float] | None:
+        """Geodetic point of LOCAL_POSITION_NED's origin: GPS_GLOBAL_ORIGIN when the autopilot
+        sent it; else, on PX4, from HOME_POSITION (home's geodetic point and its local x, y, z).
+        ArduPilot's HOME_POSITION has x = y = z = 0 whatever the distance from the EKF origin (set
+        at the first GPS fix) to home (set at arming), so there only GPS_GLOBAL_ORIGIN will do."""
+        if self._link is None:
+            return None
+        origin = self._link.latest(GpsGlobalOrigin)
+        if origin is not None:
+            return origin.lat_deg, origin.lon_deg, origin.alt_m
+        home = self._link.latest(HomePosition)
+        if home is None or ap.flavour is Flavour.ARDUPILOT:
+            return None
+        return _home_origin(home)
+
     def latlon(self, north_m: float, east_m: float) -> tuple[float | None, float | None]:
         if self._origin is None:
             return None, None
@@ -762,14 +835,33 @@ class Mission:
         lat, lon, _ = pymap3d.ned2geodetic(north_m, east_m, 0.0, *self._origin)
         return float(lat), float(lon)
 
+    def _pilot_has_it(self, ap: Autopilot) -> str | None:
+        """Why the vehicle is no longer ours (disarmed, or out of our mode), or None."""
+        hb = self._link.autopilot if self._link is not None else None
+        if hb is None:
+            return None
+        if not hb.armed:
+            return f"the vehicle disarmed in {ap.mode_name(hb)}"
+        if not ap.is_companion_mode(hb):
+            return f"the pilot took the vehicle ({ap.mode_name(hb)})"
+        return None
+
     async def _do_action(self, ap: Autopilot, action: str, why: str) -> None:
         if action == "hover":
-            await self._move_over_estimate()
+            await self._move_over_estimate(ap)
+        taken = self._pilot_has_it(ap)
+        if taken is not None:  # the pilot wins, during the final action too: no mode command
+            self._streaming = False
+            self.counters.overrides += 1
+            self._statustext(f"{taken}: stopped", MAV_SEVERITY_WARNING)
+            self._event("warning", text=f"{taken} during the final action ({action}); nothing more sent")
+            self._fire(Event.ACTION_DONE, f"{action} not sent: {taken}"[:60])
+            return
         await self._finish(ap, action)
         if not self.sup.done:
             self._fire(Event.ACTION_DONE, f"{action} after {why}")
 
-    async def _move_over_estimate(self) -> None:
+    async def _move_over_estimate(self, ap: Autopilot) -> None:
         """Fly the last metre to a hover over the estimate: the NLP with only its time,
         smoothness and terminal terms (explore weights) keeps within the limits."""
         est = self.estimator.estimate()
@@ -790,7 +882,10 @@ class Mission:
             self._hold_here()
             return
         self._set_trajectory(res.trajectory)
-        await asyncio.sleep(min(res.trajectory.duration_s, 15.0))
+        # the move ends early when the pilot takes the vehicle: the stream stops at once
+        if await self._wait_for(lambda: self._pilot_has_it(ap) is not None,
+                                min(res.trajectory.duration_s, 15.0)):
+            self._streaming = False
 
     async def _finish(self, ap: Autopilot, action: str) -> None:
         """Hand the vehicle back to the autopilot's own modes, then stop streaming.
@@ -872,7 +967,7 @@ class Mission:
                             "sent_frames": st.sent_frames})
 
 
-def _origin_of(home: HomePosition) -> tuple[float, float, float]:
+def _home_origin(home: HomePosition) -> tuple[float, float, float]:
     """Geodetic origin of the local NED frame from HOME_POSITION (home's geodetic and local)."""
     import pymap3d
 

@@ -48,6 +48,7 @@ from companion.mavlink.events import (
     Event,
     ExtendedSysState,
     GlobalPosition,
+    GpsGlobalOrigin,
     Heartbeat,
     HomePosition,
     LandedState,
@@ -206,6 +207,7 @@ class Endpoint:
             mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT: self._ekf_status_report,
             mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS: self._estimator_status,
             mavlink.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
+            mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self._gps_global_origin,
             mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
             mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: self._named_value_float,
             mavlink.MAVLINK_MSG_ID_STATUSTEXT: self._statustext,
@@ -404,6 +406,13 @@ class Endpoint:
             lat_deg=lat, lon_deg=lon, alt_m=msg.altitude / 1000.0,
             north_m=msg.x, east_m=msg.y, down_m=msg.z,
         )  # fmt: skip
+
+    def _gps_global_origin(self, msg: Any, now_s: float) -> GpsGlobalOrigin | None:
+        lat, lon = msg.latitude / 1e7, msg.longitude / 1e7
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            self._drop(msg, "global origin out of range")
+            return None
+        return GpsGlobalOrigin(**self._src(msg, now_s), lat_deg=lat, lon_deg=lon, alt_m=msg.altitude / 1000.0)
 
     def _extended_sys_state(self, msg: Any, now_s: float) -> ExtendedSysState | None:
         try:

@@ -84,6 +84,20 @@ class GlobalPosition:
 
 
 @dataclass(frozen=True, slots=True)
+class GpsGlobalOrigin:
+    """GPS_GLOBAL_ORIGIN (#49): the geodetic point of the local NED frame's origin (the EKF
+    origin). ArduPilot's HOME_POSITION carries x = y = z = 0, so this is its only statement of
+    where LOCAL_POSITION_NED's origin is."""
+
+    system: int
+    component: int
+    received_s: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+@dataclass(frozen=True, slots=True)
 class HomePosition:
     """HOME_POSITION (#242): geodetic home and its position in the local NED frame."""
 
@@ -213,6 +227,7 @@ Event = (
     | LocalPosition
     | GlobalPosition
     | HomePosition
+    | GpsGlobalOrigin
     | BatteryStatus
     | ExtendedSysState
     | EkfStatus
