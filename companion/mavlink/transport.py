@@ -7,7 +7,8 @@ and ``send(data)`` writes; it knows nothing of MAVLink. Connection strings follo
 - ``udpout:HOST:PORT``: send to HOST:PORT, receive its replies.
 - ``tcp:HOST:PORT``: connect, and reconnect (with a delay) whenever the connection drops.
 - ``tcpin:HOST:PORT``: listen; one client at a time (a new client replaces the current one).
-- ``serial:DEVICE:BAUD`` or ``DEVICE,BAUD`` or ``DEVICE`` (57600 baud), e.g. ``/dev/ttyAMA0,921600``.
+- ``serial:DEVICE:BAUD`` or ``DEVICE,BAUD`` or ``DEVICE`` (57600 baud), e.g. ``/dev/ttyAMA0,921600``;
+  reopened (with a delay) whenever the port goes away, e.g. a USB autopilot that rebooted.
 
 IPv6 hosts go in brackets: ``udpin:[::]:14540``. Sending before a peer is known (udpin before the
 first datagram, tcp while disconnected) drops the data and counts it in ``dropped``.
@@ -201,45 +202,93 @@ class _StreamTransport:
         self._stream = None
 
 
-class _TcpClient(_StreamTransport):
-    """``tcp:``: connect, reconnect after ``retry_s`` whenever the connection is lost or refused."""
+class _Reconnecting(_StreamTransport):
+    """A stream that is reopened ``retry_s`` after it is lost (or after a failed attempt).
 
-    def __init__(self, host: str, port: int, on_bytes: BytesHandler, retry_s: float) -> None:
+    One warning when a working stream is lost and one info line when it is back, whatever the
+    number of failed attempts in between (those are logged at debug); ``reconnects`` counts the
+    streams reopened after a loss. ``_open`` is the subclass's way of getting a stream.
+    """
+
+    _what = "stream"
+
+    def __init__(self, on_bytes: BytesHandler, retry_s: float) -> None:
         super().__init__()
-        self._host, self._port, self._on_bytes, self._retry_s = host, port, on_bytes, retry_s
+        self._on_bytes, self._retry_s = on_bytes, retry_s
         self._closed = asyncio.Event()
-        self._task = asyncio.get_running_loop().create_task(self._run())
+        self._task: asyncio.Task[None] | None = None
+        self.reconnects = 0
 
-    async def _run(self) -> None:
-        loop = asyncio.get_running_loop()
+    async def _open(self, make: Callable[[], _Stream]) -> _Stream:
+        raise NotImplementedError
+
+    def _make(self, lost: asyncio.Event) -> Callable[[], _Stream]:
+        def make() -> _Stream:
+            def on_lost(stream: _Stream) -> None:
+                self._lost(stream)
+                lost.set()
+
+            return _Stream(self._on_bytes, on_lost)
+
+        return make
+
+    async def _open_first(self) -> None:
+        """Open now and raise if that fails; reopen in the background after every loss."""
+        lost = asyncio.Event()
+        self._stream = await self._open(self._make(lost))
+        log.info("%s: open", self._what)
+        self._task = asyncio.get_running_loop().create_task(self._run(lost))
+
+    def _start(self) -> None:
+        """Open in the background, retrying until it succeeds, and after every loss."""
+        self._task = asyncio.get_running_loop().create_task(self._run(None))
+
+    async def _run(self, lost: asyncio.Event | None) -> None:
+        was_up = lost is not None
         while not self._closed.is_set():
-            lost = asyncio.Event()
-
-            def make(lost: asyncio.Event = lost) -> _Stream:
-                def on_lost(stream: _Stream) -> None:
-                    self._lost(stream)
-                    lost.set()
-
-                return _Stream(self._on_bytes, on_lost)
-
-            try:
-                _, proto = await loop.create_connection(make, self._host, self._port)
-                self._stream = proto
-                log.info("tcp: connected to %s:%d", self._host, self._port)
+            if lost is not None:
                 await lost.wait()
-                log.warning("tcp: connection to %s:%d lost", self._host, self._port)
-            except OSError as exc:
-                log.debug("tcp: connect to %s:%d failed: %s", self._host, self._port, exc)
+                log.warning("%s: lost; reopening every %g s", self._what, self._retry_s)
+                lost = None
+            else:
+                attempt = asyncio.Event()
+                try:
+                    self._stream = await self._open(self._make(attempt))
+                except OSError as exc:
+                    log.debug("%s: open failed: %s", self._what, exc)
+                except Exception:  # keep trying: a dead reconnect task would never reopen
+                    log.warning("%s: open failed", self._what, exc_info=True)
+                else:
+                    if was_up:
+                        self.reconnects += 1
+                    log.info("%s: %s", self._what, "reopened" if was_up else "open")
+                    was_up, lost = True, attempt
+                    continue
             with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout(self._retry_s):
                     await self._closed.wait()
 
     async def close(self) -> None:
         self._closed.set()
-        self._task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await self._task
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
         await super().close()
+
+
+class _TcpClient(_Reconnecting):
+    """``tcp:``: connect, reconnect after ``retry_s`` whenever the connection is lost or refused."""
+
+    def __init__(self, host: str, port: int, on_bytes: BytesHandler, retry_s: float) -> None:
+        super().__init__(on_bytes, retry_s)
+        self._host, self._port = host, port
+        self._what = f"tcp {host}:{port}"
+        self._start()
+
+    async def _open(self, make: Callable[[], _Stream]) -> _Stream:
+        _, proto = await asyncio.get_running_loop().create_connection(make, self._host, self._port)
+        return proto
 
 
 class _TcpServer(_StreamTransport):
@@ -270,24 +319,40 @@ class _TcpServer(_StreamTransport):
             await self._server.wait_closed()
 
 
-class _Serial(_StreamTransport):
-    """A serial port through pyserial-asyncio-fast (imported only when used)."""
+class _Serial(_Reconnecting):
+    """A serial port through pyserial-asyncio-fast (imported only when used).
 
-    async def start(self, device: str, baudrate: int, on_bytes: BytesHandler) -> None:
+    The first open must succeed (a wrong device path stops start-up); after that the port is
+    reopened every ``retry_s`` whenever it goes away (USB CDC ``/dev/ttyACM0`` re-enumerates on
+    every autopilot reboot; a USB-serial adapter browns out).
+    """
+
+    def __init__(self, device: str, baudrate: int, on_bytes: BytesHandler, retry_s: float) -> None:
+        super().__init__(on_bytes, retry_s)
+        self._device, self._baudrate = device, baudrate
+        self._what = f"serial {device}"
+
+    async def start(self) -> None:
+        await self._open_first()
+
+    async def _open(self, make: Callable[[], _Stream]) -> _Stream:
         try:
             import serial_asyncio_fast
         except ImportError as exc:  # pragma: no cover - a declared dependency
             raise InputError("serial connections need the pyserial-asyncio-fast package") from exc
         _, proto = await serial_asyncio_fast.create_serial_connection(
-            asyncio.get_running_loop(), lambda: _Stream(on_bytes, self._lost), device, baudrate=baudrate
+            asyncio.get_running_loop(), make, self._device, baudrate=self._baudrate
         )
-        self._stream = cast(_Stream, proto)
+        return cast(_Stream, proto)
 
 
 async def open_transport(
-    spec: TransportSpec | str, on_bytes: BytesHandler, *, tcp_retry_s: float = 1.0
+    spec: TransportSpec | str, on_bytes: BytesHandler, *, retry_s: float = 1.0
 ) -> Transport:
-    """Open the transport described by ``spec`` (or a connection string); ``on_bytes`` gets data."""
+    """Open the transport described by ``spec`` (or a connection string); ``on_bytes`` gets data.
+
+    ``retry_s``: delay between attempts to reopen a lost ``tcp:`` connection or serial port.
+    """
     if isinstance(spec, str):
         spec = parse_url(spec)
     loop = asyncio.get_running_loop()
@@ -304,11 +369,11 @@ async def open_transport(
             )
         return udp
     if spec.kind == "tcp":
-        return _TcpClient(spec.host, spec.port, on_bytes, tcp_retry_s)
+        return _TcpClient(spec.host, spec.port, on_bytes, retry_s)
     if spec.kind == "tcpin":
         server = _TcpServer(on_bytes)
         await server.start(spec.host, spec.port)
         return server
-    serial = _Serial()
-    await serial.start(spec.device, spec.baudrate, on_bytes)
+    serial = _Serial(spec.device, spec.baudrate, on_bytes, retry_s)
+    await serial.start()
     return serial

@@ -110,7 +110,7 @@ async def _tcp_reconnect() -> None:
     server = await open_transport("tcpin:127.0.0.1:0", server_rx)
     addr = server.local_address
     assert addr is not None
-    client = await open_transport(f"tcp:127.0.0.1:{addr[1]}", client_rx, tcp_retry_s=0.05)
+    client = await open_transport(f"tcp:127.0.0.1:{addr[1]}", client_rx, retry_s=0.05)
     try:
         async def exchange(tag: bytes) -> None:
             # The client may still be (re)connecting: sends meanwhile are dropped, so repeat.
