@@ -10,7 +10,8 @@
   or, failing that, the first of that system whose MAV_TYPE is neither GCS nor
   ONBOARD_CONTROLLER and whose autopilot is not MAV_AUTOPILOT_INVALID. No autopilot HEARTBEAT for
   ``link_timeout_s`` (default 3 s) makes the link LOST; the next one makes it UP again; each change
-  is published as a :class:`LinkStatus` event.
+  is published as a :class:`LinkStatus` event. Each autopilot HEARTBEAT also tells the transport
+  where the autopilot is (``udpin`` then sends only there, following it if its address changes).
 - Commands (MAVLink command protocol): COMMAND_LONG resent with an incremented ``confirmation``
   until a matching COMMAND_ACK; MAV_RESULT_IN_PROGRESS stops the resending and waits for the final
   ACK; anything but ACCEPTED raises :class:`CommandRejected`, silence :class:`CommandTimeout`.
@@ -262,6 +263,8 @@ class Link:
         now = asyncio.get_running_loop().time()
         if isinstance(event, Heartbeat):
             if self._is_autopilot(event):
+                if self._transport is not None:
+                    self._transport.follow_sender()  # udpin: reply to the autopilot, not to the last sender
                 self._store(event, now)
                 self.last_heartbeat_s = now
                 if self._state is not LinkState.UP:

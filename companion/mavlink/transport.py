@@ -3,7 +3,10 @@
 After websockets' ``asyncio/connection.py``: a transport calls ``on_bytes(data)`` for what arrives
 and ``send(data)`` writes; it knows nothing of MAVLink. Connection strings follow pymavlink's forms:
 
-- ``udpin:HOST:PORT`` (``udp:`` too): listen; reply to the address of the last datagram received.
+- ``udpin:HOST:PORT`` (``udp:`` too): listen; reply to the address of the last datagram received
+  until the link says a datagram carried the autopilot's HEARTBEAT (:meth:`Transport.follow_sender`);
+  from then on reply only to the address of the latest such datagram, so that a beacon, a ground
+  station or any other sender on the same port does not take the setpoints away from the autopilot.
 - ``udpout:HOST:PORT``: send to HOST:PORT, receive its replies.
 - ``tcp:HOST:PORT``: connect, and reconnect (with a delay) whenever the connection drops.
 - ``tcpin:HOST:PORT``: listen; one client at a time (a new client replaces the current one).
@@ -109,6 +112,10 @@ class Transport(Protocol):
 
     def send(self, data: bytes) -> None: ...
 
+    def follow_sender(self) -> None:
+        """The bytes being delivered now (inside ``on_bytes``) are the autopilot's: send to their
+        source from now on. Only ``udpin`` has a choice to make; the others ignore it."""
+
     async def close(self) -> None: ...
 
     @property
@@ -116,12 +123,15 @@ class Transport(Protocol):
 
 
 class _Udp(asyncio.DatagramProtocol):
-    """UDP both ways; ``peer`` fixed (udpout) or learnt from the last datagram (udpin)."""
+    """UDP both ways; ``peer`` fixed (udpout) or learnt (udpin): from the last datagram until
+    :meth:`follow_sender` is first called, then from the datagrams it is called for."""
 
     def __init__(self, on_bytes: BytesHandler, peer: tuple[str, int] | None) -> None:
         self._on_bytes = on_bytes
         self._peer: Any = peer
         self._learn = peer is None
+        self._following = False  # udpin: peer set by follow_sender, no longer by any datagram
+        self._sender: Any = None  # source of the datagram being delivered
         self._transport: asyncio.DatagramTransport | None = None
         self.dropped = 0
 
@@ -129,9 +139,21 @@ class _Udp(asyncio.DatagramProtocol):
         self._transport = cast(asyncio.DatagramTransport, transport)
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
-        if self._learn:
+        if self._learn and not self._following:
             self._peer = addr
-        self._on_bytes(data)
+        self._sender = addr
+        try:
+            self._on_bytes(data)
+        finally:
+            self._sender = None
+
+    def follow_sender(self) -> None:
+        if not self._learn or self._sender is None:
+            return
+        if not self._following or self._sender != self._peer:
+            log.info("udpin: sending to the autopilot at %s", self._sender)
+        self._peer = self._sender
+        self._following = True
 
     def error_received(self, exc: Exception) -> None:
         log.debug("UDP error (peer gone?): %s", exc)
@@ -187,6 +209,9 @@ class _StreamTransport:
             self.dropped += 1
             return
         stream.transport.write(data)
+
+    def follow_sender(self) -> None:
+        pass  # one stream, one peer
 
     @property
     def local_address(self) -> tuple[str, int] | None:
