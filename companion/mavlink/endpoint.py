@@ -73,6 +73,7 @@ _UINT16_MAX = 0xFFFF
 _TYPE_MASK_IGNORE_YAW = 3072  # POSITION_TARGET_TYPEMASK_YAW_IGNORE | YAW_RATE_IGNORE
 _TYPE_MASK_WITH_YAW = 2048  # POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 STATUSTEXT_MAX = 50
+_NOT_AUTOPILOT_TYPES = {mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER}
 
 # MAV_PARAM_TYPE -> struct format of the integer carried in PARAM_VALUE.param_value.
 _PARAM_INT_FORMATS = {
@@ -143,8 +144,13 @@ class Endpoint:
     ``receive_data(data, now_s)`` returns the events decoded from ``data``; the ``heartbeat()``,
     ``command_long()``, ... methods return the bytes to send. ``clock`` (wall-clock seconds) stamps
     sent frames for ``on_frame`` and gives SET_POSITION_TARGET_LOCAL_NED.time_boot_ms (time since
-    this endpoint was created). ``param_encoding`` None follows the target's HEARTBEAT.autopilot
-    (PX4: bytewise, others: C cast).
+    this endpoint was created). ``param_encoding`` None follows the autopilot's HEARTBEAT.autopilot
+    (PX4: bytewise, others: C cast); no other component's HEARTBEAT changes it.
+
+    The autopilot (:attr:`autopilot_id`) is the HEARTBEAT source of ``target_system`` with
+    component ``target_component`` or, failing that, the first of that system whose MAV_TYPE is
+    neither GCS nor ONBOARD_CONTROLLER and whose autopilot is not MAV_AUTOPILOT_INVALID; it is
+    fixed by the first such HEARTBEAT.
     """
 
     def __init__(
@@ -188,6 +194,7 @@ class Endpoint:
         self._in_junk = False
         self._param_encoding = param_encoding
         self._bytewise_auto = False
+        self._autopilot_id: tuple[int, int] | None = None
         self._statustext_id = 0
         self._frames = 0
         self._bad = 0
@@ -238,6 +245,28 @@ class Endpoint:
         if self._param_encoding is not None:
             return self._param_encoding == "bytewise"
         return self._bytewise_auto
+
+    @property
+    def autopilot_id(self) -> tuple[int, int] | None:
+        """(system, component) of the autopilot, once its first HEARTBEAT has been seen."""
+        return self._autopilot_id
+
+    def is_autopilot(self, hb: Heartbeat) -> bool:
+        """Whether ``hb`` is the autopilot's HEARTBEAT (see the class docstring)."""
+        return self._autopilot_id is not None and (hb.system, hb.component) == self._autopilot_id
+
+    def _identify_autopilot(self, hb: Heartbeat) -> bool:
+        if self._autopilot_id is not None:
+            return (hb.system, hb.component) == self._autopilot_id
+        if hb.system != self.target_system:
+            return False
+        if hb.component == self.target_component or (
+            hb.vehicle_type not in _NOT_AUTOPILOT_TYPES and hb.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+        ):
+            self._autopilot_id = (hb.system, hb.component)
+            log.info("autopilot is %d/%d (MAV_AUTOPILOT %d)", hb.system, hb.component, hb.autopilot)
+            return True
+        return False
 
     def receive_data(self, data: bytes, now_s: float) -> list[Event]:
         """Feed received bytes (any chunking); return the events of the frames they complete."""
@@ -343,7 +372,7 @@ class Endpoint:
             system_status=msg.system_status,
             armed=bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
         )
-        if hb.system == self.target_system and hb.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+        if self._identify_autopilot(hb) and hb.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
             self._bytewise_auto = hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
         return hb
 

@@ -6,9 +6,10 @@
   in ``Subscription.dropped``; ``maxsize=1`` is "newest wins".
 - Background tasks (companion HEARTBEAT at 1 Hz while ``healthy()``, link watchdog) run in a
   TaskGroup owned by ``async with Link(...)``; every wait has an ``asyncio.timeout``.
-- The autopilot is the HEARTBEAT source of ``target_system`` with component ``target_component``
-  or, failing that, the first of that system whose MAV_TYPE is neither GCS nor
-  ONBOARD_CONTROLLER and whose autopilot is not MAV_AUTOPILOT_INVALID. No autopilot HEARTBEAT for
+- The autopilot is the one the endpoint identifies (:attr:`Endpoint.autopilot_id`): the HEARTBEAT
+  source of ``target_system`` with component ``target_component`` or, failing that, the first of
+  that system whose MAV_TYPE is neither GCS nor ONBOARD_CONTROLLER and whose autopilot is not
+  MAV_AUTOPILOT_INVALID; the parameter encoding follows the same HEARTBEAT. No autopilot HEARTBEAT for
   ``link_timeout_s`` (default 3 s) makes the link LOST; the next one makes it UP again; each change
   is published as a :class:`LinkStatus` event. Each autopilot HEARTBEAT also tells the transport
   where the autopilot is (``udpin`` then sends only there, following it if its address changes).
@@ -48,7 +49,6 @@ from companion.mavlink.transport import Transport, TransportSpec, open_transport
 log = logging.getLogger(__name__)
 
 E = TypeVar("E")
-_NOT_AUTOPILOT_TYPES = {mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER}
 
 
 class LinkState(enum.StrEnum):
@@ -146,7 +146,6 @@ class Link:
         self._param_types: dict[str, int] = {}
         self._state = LinkState.WAITING
         self._up = asyncio.Event()
-        self._autopilot_id: tuple[int, int] | None = None
         self.last_heartbeat_s: float | None = None  # event-loop time of the last autopilot HEARTBEAT
         self.heartbeats_sent = 0
 
@@ -202,7 +201,7 @@ class Link:
     @property
     def autopilot_id(self) -> tuple[int, int] | None:
         """(system, component) of the autopilot, once its first HEARTBEAT has been seen."""
-        return self._autopilot_id
+        return self.endpoint.autopilot_id
 
     def latest(self, cls: type[E]) -> E | None:
         """The latest event of type ``cls`` from the target system (beacon: from any system)."""
@@ -246,23 +245,10 @@ class Link:
         for event in self.endpoint.receive_data(data, self._clock()):
             self._dispatch(event)
 
-    def _is_autopilot(self, hb: Heartbeat) -> bool:
-        if self._autopilot_id is not None:
-            return (hb.system, hb.component) == self._autopilot_id
-        if hb.system != self.endpoint.target_system:
-            return False
-        if hb.component == self.endpoint.target_component or (
-            hb.vehicle_type not in _NOT_AUTOPILOT_TYPES and hb.autopilot != mavlink.MAV_AUTOPILOT_INVALID
-        ):
-            self._autopilot_id = (hb.system, hb.component)
-            log.info("autopilot is %d/%d (MAV_AUTOPILOT %d)", hb.system, hb.component, hb.autopilot)
-            return True
-        return False
-
     def _dispatch(self, event: Event | LinkStatus) -> None:
         now = asyncio.get_running_loop().time()
         if isinstance(event, Heartbeat):
-            if self._is_autopilot(event):
+            if self.endpoint.is_autopilot(event):
                 if self._transport is not None:
                     self._transport.follow_sender()  # udpin: reply to the autopilot, not to the last sender
                 self._store(event, now)
@@ -290,7 +276,7 @@ class Link:
             self._up.set()
         else:
             self._up.clear()
-        system, component = self._autopilot_id or (0, 0)
+        system, component = self.endpoint.autopilot_id or (0, 0)
         self._dispatch(LinkStatus(state, now, system, component))
 
     # ------------------------------------------------------------------ background tasks
