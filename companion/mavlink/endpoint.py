@@ -13,7 +13,12 @@ the caller. It uses pymavlink's generated codec (``dialects.v20.ardupilotmega``,
 - the result does not depend on how the byte stream was split into chunks.
 
 Decoded messages with non-finite or out-of-range values are dropped and counted
-(``Stats.invalid_values``), never raised.
+(``Stats.invalid_values``), never raised. A beacon measurement equal to the previous one of its
+kind from the same source (system, component, time_boot_ms and value) is one frame delivered
+twice (a router loop, two routes to the companion) and is dropped and counted
+(``Stats.duplicate_measurements``). A sender that leaves time_boot_ms at 0 has no timestamp to
+tell a repeat from a new reading of the same value, so its measurements are never dropped (nor
+is its sequence number a guide: a beacon packing frames by hand may never advance it).
 
 Signing (``signing=SigningSpec(...)``, see :mod:`.signing`): outgoing frames are signed; each
 incoming frame that passed the framing and CRC checks is then checked by
@@ -201,6 +206,9 @@ class Endpoint:
         self._unknown = 0
         self._invalid = 0
         self._sent = 0
+        self._duplicates = 0
+        # (system, component, kind) -> (time_boot_ms, raw value) of the last beacon measurement
+        self._last_beacon: dict[tuple[int, int, str], tuple[int, float]] = {}
         self._by_message: Counter[str] = Counter()
         self._decoders: dict[int, Callable[[Any, float], Event | None]] = {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
@@ -231,6 +239,7 @@ class Endpoint:
             unknown_frames=self._unknown,
             invalid_values=self._invalid,
             sent_frames=self._sent,
+            duplicate_measurements=self._duplicates,
             by_message=dict(self._by_message),
         )
 
@@ -534,6 +543,8 @@ class Endpoint:
         if not math.isfinite(msg.value):
             self._drop(msg, f"non-finite {name}")
             return None
+        if self._repeated(msg, kind, float(msg.value)):
+            return None
         return BeaconMeasurement(
             **self._src(msg, now_s), kind=kind, value=float(msg.value),
             time_boot_s=msg.time_boot_ms / 1000.0,
@@ -548,10 +559,26 @@ class Endpoint:
         if msg.current_distance == _UINT16_MAX:
             self._drop(msg, "current_distance unknown (UINT16_MAX)")
             return None
+        if self._repeated(msg, "range", float(msg.current_distance)):
+            return None
         return BeaconMeasurement(
             **self._src(msg, now_s), kind="range", value=msg.current_distance / 100.0,
             time_boot_s=msg.time_boot_ms / 1000.0,
         )  # fmt: skip
+
+    def _repeated(self, msg: Any, kind: BeaconKind, raw: float) -> bool:
+        """Whether this beacon frame repeats the previous one of ``kind`` from its source."""
+        source = (msg.get_srcSystem(), msg.get_srcComponent(), kind)
+        stamp = (msg.time_boot_ms, raw)
+        if msg.time_boot_ms == 0 or self._last_beacon.get(source) != stamp:
+            self._last_beacon[source] = stamp
+            return False
+        self._duplicates += 1
+        level = logging.WARNING if self._duplicates == 1 else logging.DEBUG
+        log.log(level, "dropped a duplicate %s from %d/%d (time_boot_ms %d, value %g): the frame "
+                "arrived twice (router loop or two routes?); counted in stats.duplicate_measurements",
+                kind, source[0], source[1], msg.time_boot_ms, raw)
+        return True
 
     # ----------------------------------------------------------------- outbound
 

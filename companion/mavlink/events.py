@@ -307,7 +307,9 @@ class Stats:
     bytes; ``unknown_frames``: well-formed frames whose id the dialect does not know (PX4 EVENT
     410, CURRENT_EVENT_SEQUENCE 411, LINK_NODE_STATUS 8); ``invalid_values``: decoded messages
     dropped for non-finite or out-of-range fields; ``by_message``: good frames per message name
-    (``UNKNOWN_<id>`` for unknown ids); ``sent_frames``: frames packed for sending.
+    (``UNKNOWN_<id>`` for unknown ids); ``sent_frames``: frames packed for sending;
+    ``duplicate_measurements``: beacon measurements dropped as a repeat of the previous one from
+    the same source (same time_boot_ms and value: one frame that arrived twice).
     """
 
     frames: int = 0
@@ -315,4 +317,5 @@ class Stats:
     unknown_frames: int = 0
     invalid_values: int = 0
     sent_frames: int = 0
+    duplicate_measurements: int = 0
     by_message: dict[str, int] = field(default_factory=dict)
