@@ -7,7 +7,7 @@ and fills in defaults for keys that are absent. Nothing else in the package read
 environment variables for configuration.
 
 Ranges are declared next to each field with :func:`num`; cross-field rules live in each
-section's ``_check`` method.
+section's ``_check`` method, and rules across sections in :meth:`Config._check`.
 """
 
 from __future__ import annotations
@@ -98,6 +98,12 @@ class MeasurementConfig:
     rate_hz: float = num(2.0, gt=0.0, le=100.0, doc="beacon measurement rate")
     rss: RssConfig = field(default_factory=RssConfig)
 
+    def _check(self) -> list[tuple[str, str]]:
+        if self.kind == "rss" and self.max_range_m <= self.rss.d0_m:
+            return [("max_range_m", f"must be greater than rss.d0_m ({self.rss.d0_m:g}) for the "
+                                    "RSS model: the path loss is referenced to d0_m")]
+        return []
+
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class EstimatorConfig:
@@ -185,6 +191,10 @@ class SigningConfig:
     link_id: int = num(0, ge=0, le=255)
 
 
+MIN_HEARTBEAT_TIMEOUT_S = 2.0
+"""Two periods of the 1 Hz HEARTBEAT: one late or lost HEARTBEAT does not lose the link."""
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class LinkConfig:
     """How the companion reaches the autopilot (pymavlink's connection forms)."""
@@ -195,7 +205,8 @@ class LinkConfig:
     component_id: int = num(191, ge=1, le=255, doc="MAV_COMP_ID_ONBOARD_COMPUTER")
     target_system: int = num(1, ge=1, le=255)
     target_component: int = num(1, ge=0, le=255)
-    heartbeat_timeout_s: float = num(3.0, gt=0.0, le=60.0, doc="no autopilot HEARTBEAT -> link lost")
+    heartbeat_timeout_s: float = num(3.0, gt=0.0, le=60.0,
+                                     doc="no autopilot HEARTBEAT -> link lost; >= 2 s (1 Hz HEARTBEAT)")
     command_timeout_s: float = num(1.0, gt=0.0, le=30.0)
     command_retries: int = num(3, ge=0, le=20)
     connect_timeout_s: float = num(60.0, gt=0.0, doc="give up if no autopilot within this")
@@ -208,6 +219,11 @@ class LinkConfig:
             parse_url(self.url)
         except ValueError as exc:
             return [("url", str(exc))]
+        if self.heartbeat_timeout_s < MIN_HEARTBEAT_TIMEOUT_S:
+            return [("heartbeat_timeout_s",
+                     f"must be >= {MIN_HEARTBEAT_TIMEOUT_S:g} s, got {self.heartbeat_timeout_s:g}: the "
+                     "autopilot's HEARTBEAT comes at 1 Hz, so a shorter timeout loses the link between "
+                     "two of them")]
         return []
 
 
@@ -230,6 +246,10 @@ class BeaconConfig:
                 out.append((key, f"must be 1 to 10 characters (NAMED_VALUE_FLOAT.name), got {v!r}"))
         if self.component is not None and not 1 <= self.component <= 255:
             out.append(("component", f"must be a component id 1..255 or null, got {self.component}"))
+        if self.source == "distance_sensor" and self.component is None:
+            out.append(("component", "must be the beacon receiver's component id when source is "
+                                     "distance_sensor, not null (any): the autopilot sends its own "
+                                     "rangefinder (e.g. a downward lidar) as DISTANCE_SENSOR too"))
         return out
 
 
@@ -269,6 +289,20 @@ class Config:
     link: LinkConfig = field(default_factory=LinkConfig)
     beacon: BeaconConfig = field(default_factory=BeaconConfig)
     mission: MissionConfig = field(default_factory=MissionConfig)
+
+    def _check(self) -> list[tuple[str, str]]:
+        """Rules across sections (paths from the root)."""
+        out = []
+        if self.beacon.source == "distance_sensor" and self.measurement.kind == "rss":
+            out.append(("beacon.source", "distance_sensor gives ranges only, but measurement.kind is "
+                                         "'rss'; use named_value_float (BCN_RSS) or measurement.kind: range"))
+        if self.vehicle.search_altitude_m >= self.measurement.max_range_m:
+            out.append(("vehicle.search_altitude_m",
+                        f"must be below measurement.max_range_m ({self.measurement.max_range_m:g}), "
+                        f"got {self.vehicle.search_altitude_m:g}: every slant range from that "
+                        "altitude is at least the altitude, so every reading would be rejected as "
+                        "beyond max range"))
+        return out
 
 
 # --------------------------------------------------------------------------------------------
