@@ -176,6 +176,18 @@ class _Stream:
     next_t_s: float
 
 
+class _BadParam(ValueError):
+    """A command parameter the handler needs as a number is NaN or infinite."""
+
+
+def _iparam(cmd: Command, index: int) -> int:
+    """Command parameter `index` (0-based) as an int; _BadParam (-> DENIED) if not finite."""
+    x = cmd.params[index]
+    if not math.isfinite(x):
+        raise _BadParam(f"param{index + 1} is {x}")
+    return int(x)
+
+
 def _cm(x: float) -> int:
     return int(round(x * 100.0))
 
@@ -250,6 +262,7 @@ class MockAutopilot:
             self.signer.attach(self._mav)
             self.signer.advance(0.0)
         self._parsers: dict[Hashable, _Framer] = {}
+        self._failed_kinds: set[str] = set()  # message types / commands whose handler raised
         self._codec = M.MAVLink(None)  # decodes only, never signs nor checks signatures
         self._out: list[bytes] = []
         self._after_ack: list[Any] = []
@@ -389,7 +402,20 @@ class MockAutopilot:
             return  # our own echo through a router
         handler = getattr(self, f"_on_{mtype.lower()}", None)
         if handler is not None:
-            handler(msg, now_s)
+            try:
+                handler(msg, now_s)
+            except Exception:  # one bad message must not stop the others nor the sim
+                self._log_failure(mtype)
+
+    def _log_failure(self, kind: str) -> None:
+        """Log a handler's exception: the first per kind as a WARNING with traceback, the rest
+        at DEBUG (a client repeating a bad message at 20 Hz must not flood the log)."""
+        self._stats.handler_errors += 1
+        first = kind not in self._failed_kinds
+        self._failed_kinds.add(kind)
+        log.log(logging.WARNING if first else logging.DEBUG,
+                "handling %s failed%s", kind,
+                "" if first else " again", exc_info=True)
 
     def data_to_send(self) -> list[bytes]:
         out, self._out = self._out, []
@@ -546,7 +572,14 @@ class MockAutopilot:
             log.info("unsupported command %d", cmd.command)
             result = M.MAV_RESULT_UNSUPPORTED
         else:
-            result = handler(cmd)
+            try:
+                result = handler(cmd)
+            except _BadParam as exc:
+                log.info("command %d denied: %s", cmd.command, exc)
+                result, self._after_ack = M.MAV_RESULT_DENIED, []
+            except Exception:  # a handler bug still answers, exactly once
+                self._log_failure(f"command {cmd.command}")
+                result, self._after_ack = M.MAV_RESULT_FAILED, []
         self._send(self._mav.command_ack_encode(cmd.command, result, 0, 0, cmd.src_system,
                                                 cmd.src_component))
         after, self._after_ack = self._after_ack, []
@@ -678,7 +711,9 @@ class MockAutopilot:
     # ------------------------------------------------------------------ commands
 
     def _cmd_set_message_interval(self, cmd: Command) -> int:
-        mid, interval_us = int(cmd.params[0]), cmd.params[1]
+        mid, interval_us = _iparam(cmd, 0), cmd.params[1]
+        if not math.isfinite(interval_us):
+            raise _BadParam(f"param2 (interval) is {interval_us}")
         if mid not in self._generators:
             return M.MAV_RESULT_DENIED
         if interval_us < 0:
@@ -691,7 +726,7 @@ class MockAutopilot:
         return M.MAV_RESULT_ACCEPTED
 
     def _cmd_get_message_interval(self, cmd: Command) -> int:
-        mid = int(cmd.params[0])
+        mid = _iparam(cmd, 0)
         if mid not in self._generators:
             interval = 0
         else:
@@ -701,7 +736,7 @@ class MockAutopilot:
         return M.MAV_RESULT_ACCEPTED
 
     def _cmd_request_message(self, cmd: Command) -> int:
-        mid = int(cmd.params[0])
+        mid = _iparam(cmd, 0)
         gen = self._generators.get(mid)
         if gen is None:
             return M.MAV_RESULT_DENIED
@@ -806,18 +841,18 @@ class MockAutopilot:
                                   else self._ap_mode("RTL"), self.t_s)
 
     def _cmd_do_set_mode(self, cmd: Command) -> int:
-        base = int(cmd.params[0])
+        base = _iparam(cmd, 0)
         if not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return M.MAV_RESULT_DENIED
         if self.is_px4:
-            main, sub = int(cmd.params[1]), int(cmd.params[2])
+            main, sub = _iparam(cmd, 1), _iparam(cmd, 2)
             custom = (sub << 24) | (main << 16)
         else:
-            custom = int(cmd.params[1])
+            custom = _iparam(cmd, 1)
         return self._request_mode(mode_by_custom(self.flavor, custom), self.t_s)
 
     def _cmd_reboot(self, cmd: Command) -> int:
-        if int(cmd.params[0]) != 1:
+        if _iparam(cmd, 0) != 1:
             return M.MAV_RESULT_DENIED
         if self.armed:
             return self._deny("Reboot denied: armed")

@@ -188,10 +188,12 @@ async def run(config: MockConfig, url: str, duration_s: float | None,
             for t in (waiter, stopper):
                 t.cancel()
     finally:
-        await sitl.stop()
-        if stats_path is not None:
-            write_stats(stats_path, sitl.stats())
-            print(f"stats written to {stats_path}", flush=True)
+        try:
+            await sitl.stop()
+        finally:  # the stats are what a failed run is debugged with
+            if stats_path is not None:
+                write_stats(stats_path, sitl.stats())
+                print(f"stats written to {stats_path}", flush=True)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

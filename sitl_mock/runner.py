@@ -75,9 +75,14 @@ class MockSitl:
             return self.sim.stats()
 
     def _on_data(self, data: bytes, channel: Hashable) -> None:
-        with self._lock:
-            self.sim.receive_data(data, self._clock.now(), channel)
-            self._transport.send(self.sim.data_to_send())
+        try:
+            with self._lock:
+                self.sim.receive_data(data, self._clock.now(), channel)
+                frames = self.sim.data_to_send()
+        except Exception:  # the autopilot catches per message; this is the last line
+            log.exception("sitl_mock: input from %r dropped", channel)
+            return
+        self._transport.send(frames)
 
     async def start(self) -> None:
         await self._transport.start()
@@ -88,10 +93,16 @@ class MockSitl:
 
     async def _run(self) -> None:
         tick = max(MIN_TICK_REAL_S, 1.0 / (self.config.physics_hz * self.config.speedup))
+        failed = False
         while True:
-            with self._lock:
-                self.sim.advance(self._clock.now())
-                frames = self.sim.data_to_send()
+            try:
+                with self._lock:
+                    self.sim.advance(self._clock.now())
+                    frames = self.sim.data_to_send()
+            except Exception:  # keep simulating: a dead task would silence the vehicle
+                log.log(logging.DEBUG if failed else logging.ERROR,
+                        "sitl_mock: simulation step failed", exc_info=True)
+                failed, frames = True, []
             self._transport.send(frames)
             await asyncio.sleep(tick)
 
@@ -107,8 +118,12 @@ class MockSitl:
     async def stop(self) -> None:
         if self._task is not None:
             self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
+            try:
                 await self._task
+            except asyncio.CancelledError:
+                pass
+            except Exception:  # the task died earlier: report it, still close the sockets
+                log.exception("sitl_mock: simulation task had failed")
             self._task = None
         await self._transport.close()
 

@@ -64,6 +64,7 @@ class MockStats:
     commands_unsupported: int
     unsigned_rejected: int
     bad_signature_rejected: int
+    handler_errors: int  # messages whose handling raised (answered FAILED if a command)
     max_flown_speed_m_s: float
     final_position_ned_m: Vec3
 
@@ -100,6 +101,7 @@ class StatsRecorder:
     commands_unsupported: int = 0
     unsigned_rejected: int = 0
     bad_signature_rejected: int = 0
+    handler_errors: int = 0
     max_flown_speed: float = 0.0
 
     def setpoint(self, t_s: float, type_mask: int, pos: Vec3, vel: Vec3, acc: Vec3,
@@ -167,6 +169,7 @@ class StatsRecorder:
             commands_unsupported=self.commands_unsupported,
             unsigned_rejected=self.unsigned_rejected,
             bad_signature_rejected=self.bad_signature_rejected,
+            handler_errors=self.handler_errors,
             max_flown_speed_m_s=self.max_flown_speed,
             final_position_ned_m=final_position_ned_m,
         )

@@ -56,7 +56,10 @@ class _Udp(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         self.peers.setdefault(addr, None)
-        self.on_data(data, addr)
+        try:
+            self.on_data(data, addr)
+        except Exception:
+            log.exception("udp datagram from %s dropped", addr)
 
     def error_received(self, exc: Exception) -> None:  # e.g. ICMP port unreachable
         log.debug("udp error: %s", exc)
@@ -122,7 +125,10 @@ class Transport:
         log.info("tcp client %s connected", writer.get_extra_info("peername"))
         try:
             while data := await reader.read(65536):
-                self._on_data(data, key)
+                try:
+                    self._on_data(data, key)
+                except Exception:  # a bad chunk must not hang up on the client
+                    log.exception("tcp input dropped")
         except (ConnectionError, asyncio.IncompleteReadError):
             pass
         finally:
