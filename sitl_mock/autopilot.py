@@ -667,6 +667,64 @@ class MockAutopilot:
         return (sp.type_mask, sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2, sp.yaw_rad,
                 sp.yaw_rate_rad_s)
 
+    # --- mission protocol: download answered, uploads refused (see README, "Missions")
+
+    def _mission_count(self, mission_type: int) -> int:
+        """PX4: no mission. ArduPilot: one item, item 0 is home (fence and rally: none)."""
+        if self.is_px4 or mission_type != M.MAV_MISSION_TYPE_MISSION:
+            return 0
+        return 1
+
+    def _mission_ack(self, msg: Any, result: int, mission_type: int) -> None:
+        self._send(self._mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                result, mission_type))
+
+    def _on_mission_request_list(self, msg: Any, now_s: float) -> None:
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        mt = msg.mission_type
+        self._send(self._mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                  self._mission_count(mt), mt))
+
+    def _on_mission_request_int(self, msg: Any, now_s: float) -> None:
+        self._send_mission_item(msg, as_int=True)
+
+    def _on_mission_request(self, msg: Any, now_s: float) -> None:  # deprecated float form
+        self._send_mission_item(msg, as_int=False)
+
+    def _send_mission_item(self, msg: Any, *, as_int: bool) -> None:
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        mt = msg.mission_type
+        if msg.seq >= self._mission_count(mt):
+            self._mission_ack(msg, M.MAV_MISSION_INVALID_SEQUENCE, mt)
+            return
+        p = self.state.pos_ned_m  # home not set yet: where the vehicle stands
+        g = self._home_geo() or self._geo((p[0], p[1], 0.0))
+        lat: float = g.lat_deg
+        lon: float = g.lon_deg
+        encode = self._mav.mission_item_encode
+        if as_int:
+            lat, lon, encode = int(round(g.lat_deg * 1e7)), int(round(g.lon_deg * 1e7)), (
+                self._mav.mission_item_int_encode)
+        self._send(encode(msg.get_srcSystem(), msg.get_srcComponent(), msg.seq,
+                          M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0.0, 0.0, 0.0, 0.0,
+                          lat, lon, g.alt_m, mt))
+
+    def _on_mission_clear_all(self, msg: Any, now_s: float) -> None:
+        if self._for_us(msg.target_system, msg.target_component):
+            self._mission_ack(msg, M.MAV_MISSION_ACCEPTED, msg.mission_type)
+
+    def _on_mission_count(self, msg: Any, now_s: float) -> None:
+        """An upload: an empty one is accepted (it clears), anything else is refused."""
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        if msg.count == 0:
+            self._mission_ack(msg, M.MAV_MISSION_ACCEPTED, msg.mission_type)
+        else:
+            log.info("mission upload of %d items refused (unsupported)", msg.count)
+            self._mission_ack(msg, M.MAV_MISSION_UNSUPPORTED, msg.mission_type)
+
     # --- parameters
 
     def _param_value(self, index: int) -> Any:

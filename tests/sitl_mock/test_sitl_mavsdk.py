@@ -20,6 +20,7 @@ from sitl_mock import Flavor, MockConfig, MockSitl
 
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, PositionNedYaw  # noqa: E402
 from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
@@ -110,3 +111,28 @@ async def _fly() -> None:
 
 def test_mavsdk_arms_takes_off_and_flies_offboard_to_a_position() -> None:
     asyncio.run(_fly())
+
+
+async def _download_mission(flavor: Flavor) -> list[Any]:
+    port = free_port()
+    async with MockSitl(MockConfig(flavor=flavor, speedup=SPEEDUP, seed=1),
+                        f"udpout:127.0.0.1:{port}"):
+        conf = mavsdk_asyncio.Configuration.create_with_component_type(
+            mavsdk_asyncio.ComponentType.GROUND_STATION)
+        async with mavsdk_asyncio.Mavsdk(conf) as mav:
+            await mav.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await mav.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            return list(await asyncio.wait_for(MissionRawAsync(system).download_mission(),
+                                               20.0))
+
+
+@pytest.mark.parametrize("flavor", [Flavor.PX4, Flavor.ARDUPILOT])
+def test_mavsdk_mission_raw_download(flavor: Flavor) -> None:
+    """AUTOPILOT_VERSION advertises MISSION_INT: the download must complete (it timed out)."""
+    items = asyncio.run(_download_mission(flavor))
+    if flavor is Flavor.PX4:
+        assert items == []
+    else:  # ArduPilot's item 0 is home
+        assert len(items) == 1 and items[0].seq == 0 and items[0].frame == 0
+        assert items[0].x == round(46.55 * 1e7) and items[0].y == round(7.98 * 1e7)

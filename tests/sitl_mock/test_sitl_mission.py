@@ -1,0 +1,89 @@
+"""The mission protocol over TCP with mavutil: downloads answered, uploads refused or cleared."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from pymavlink import mavutil
+
+from sitl_mock import Flavor, MockConfig, MockSitlThread
+
+pytestmark = pytest.mark.timeout(60)
+M = mavutil.mavlink
+FENCE, RALLY = M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY
+
+
+def _link(flavor: Flavor) -> Iterator[Any]:
+    config = MockConfig(flavor=flavor, speedup=5.0, ekf_delay_s=0.5)
+    with MockSitlThread(config, "tcpin:127.0.0.1:0") as sitl:
+        conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sitl.local_address[1]}",
+                                          source_system=255, source_component=190,
+                                          dialect="ardupilotmega")
+        try:
+            assert conn.wait_heartbeat(timeout=5) is not None
+            sitl.wait_sim_time(1.0)  # EKF ready: home set
+            yield conn
+        finally:
+            conn.close()
+
+
+@pytest.fixture
+def ap() -> Iterator[Any]:
+    yield from _link(Flavor.ARDUPILOT)
+
+
+@pytest.fixture
+def px4() -> Iterator[Any]:
+    yield from _link(Flavor.PX4)
+
+
+def _reply(conn: Any, mtype: str) -> Any:
+    m = conn.recv_match(type=mtype, blocking=True, timeout=3)
+    assert m is not None, f"no {mtype}"
+    assert (m.target_system, m.target_component) == (255, 190)
+    return m
+
+
+def test_ardupilot_download_is_home_as_item_0(ap: Any) -> None:
+    ap.mav.mission_request_list_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
+    assert _reply(ap, "MISSION_COUNT").count == 1
+    ap.mav.mission_request_int_send(1, 1, 0, M.MAV_MISSION_TYPE_MISSION)
+    item = _reply(ap, "MISSION_ITEM_INT")
+    assert (item.seq, item.frame, item.command) == (0, M.MAV_FRAME_GLOBAL,
+                                                    M.MAV_CMD_NAV_WAYPOINT)
+    assert (item.x, item.y) == (round(46.55e7), round(7.98e7))
+    assert item.z == pytest.approx(2000.0)
+    ap.mav.mission_request_send(1, 1, 0, M.MAV_MISSION_TYPE_MISSION)  # deprecated float form
+    assert _reply(ap, "MISSION_ITEM").x == pytest.approx(46.55)
+    ap.mav.mission_request_int_send(1, 1, 1, M.MAV_MISSION_TYPE_MISSION)
+    assert _reply(ap, "MISSION_ACK").type == M.MAV_MISSION_INVALID_SEQUENCE
+    ap.mav.mission_ack_send(1, 1, M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_TYPE_MISSION)
+
+
+@pytest.mark.parametrize("mission_type", [FENCE, RALLY])
+def test_ardupilot_fence_and_rally_are_empty(ap: Any, mission_type: int) -> None:
+    ap.mav.mission_request_list_send(1, 1, mission_type)
+    count = _reply(ap, "MISSION_COUNT")
+    assert (count.count, count.mission_type) == (0, mission_type)
+
+
+@pytest.mark.parametrize("mission_type", [M.MAV_MISSION_TYPE_MISSION, FENCE])
+def test_px4_download_is_empty(px4: Any, mission_type: int) -> None:
+    px4.mav.mission_request_list_send(1, 1, mission_type)
+    count = _reply(px4, "MISSION_COUNT")
+    assert (count.count, count.mission_type) == (0, mission_type)
+
+
+@pytest.mark.parametrize("flavor_fixture", ["ap", "px4"])
+def test_clear_accepted_and_upload_refused(flavor_fixture: str,
+                                           request: pytest.FixtureRequest) -> None:
+    conn = request.getfixturevalue(flavor_fixture)
+    conn.mav.mission_clear_all_send(1, 1, FENCE)
+    ack = _reply(conn, "MISSION_ACK")
+    assert (ack.type, ack.mission_type) == (M.MAV_MISSION_ACCEPTED, FENCE)
+    conn.mav.mission_count_send(1, 1, 2, M.MAV_MISSION_TYPE_MISSION)
+    assert _reply(conn, "MISSION_ACK").type == M.MAV_MISSION_UNSUPPORTED
+    conn.mav.mission_count_send(1, 1, 0, M.MAV_MISSION_TYPE_MISSION)  # an empty upload clears
+    assert _reply(conn, "MISSION_ACK").type == M.MAV_MISSION_ACCEPTED
