@@ -40,7 +40,7 @@ from sitl_mock.flavors import (
     mode_by_custom,
     mode_by_name,
 )
-from sitl_mock.geo import GeoPoint, ned_to_geodetic
+from sitl_mock.geo import GeoPoint, geodetic_to_ned, ned_to_geodetic
 from sitl_mock.params import (
     ARDUPILOT_PARAMS,
     PX4_PARAMS,
@@ -612,18 +612,43 @@ class MockAutopilot:
             for mid in AP_STREAM_GROUPS[g]:
                 self._set_stream(mid, 1.0 / msg.req_message_rate if on else None, now_s)
 
+    def _unsupported_frame(self, msg: Any) -> None:
+        self._stats.setpoints_received += 1
+        self._stats.setpoints_unsupported_frame += 1
+        self._stats.setpoints_rejected += 1
+        log.warning("%s in unsupported frame %d ignored", msg.get_type(), msg.coordinate_frame)
+
     def _on_set_position_target_local_ned(self, msg: Any, now_s: float) -> None:
         if not self._for_us(msg.target_system, msg.target_component):
             return
         if msg.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
-            self._stats.setpoints_received += 1
-            self._stats.setpoints_unsupported_frame += 1
-            self._stats.setpoints_rejected += 1
-            log.warning("setpoint in unsupported frame %d ignored", msg.coordinate_frame)
+            self._unsupported_frame(msg)
             return
+        self._take_setpoint(msg, (msg.x, msg.y, msg.z), now_s)
+
+    def _on_set_position_target_global_int(self, msg: Any, now_s: float) -> None:
+        """lat/lon -> local NED around the origin (--home); alt per frame: GLOBAL(_INT) AMSL,
+        GLOBAL_RELATIVE_ALT(_INT) above home, GLOBAL_TERRAIN_ALT(_INT) treated as relative (the
+        ground is flat). Velocities and accelerations are NED already; type_mask as LOCAL_NED."""
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        f = msg.coordinate_frame
+        if f in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
+            down = self.config.home.alt_m - msg.alt
+        elif f in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                   M.MAV_FRAME_GLOBAL_TERRAIN_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):
+            down = (self._home_ned[2] if self._home_ned is not None else 0.0) - msg.alt
+        else:
+            self._unsupported_frame(msg)
+            return
+        north, east, _ = geodetic_to_ned(
+            self.config.home, GeoPoint(msg.lat_int / 1e7, msg.lon_int / 1e7, 0.0))
+        self._take_setpoint(msg, (north, east, down), now_s)
+
+    def _take_setpoint(self, msg: Any, raw_p: Vec3, now_s: float) -> None:
+        """A SET_POSITION_TARGET_* with its position in local NED; the rest read from msg."""
         mask = msg.type_mask
-        raw_p, raw_v, raw_a = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), (
-            msg.afx, msg.afy, msg.afz)
+        raw_v, raw_a = (msg.vx, msg.vy, msg.vz), (msg.afx, msg.afy, msg.afz)
 
         def pick(raw: Vec3, bits: tuple[int, int, int]) -> Vec3:
             if self.is_px4:  # per axis
