@@ -1,9 +1,12 @@
 """MAVSDK (the native `mavsdk` 4.x binding) drives the PX4-flavour mock over UDP.
 
 Like PX4 SITL, the mock sends to udpout 127.0.0.1:PORT and MAVSDK listens there (udpin).
-Note for MAVSDK users: `Offboard.set_position_ned()` sends the setpoint once; MAVSDK only
-streams it after `start()`. The mock (like the issue asks of PX4) wants > 2 Hz for ~1 s first,
-so the test calls set_position_ned() repeatedly before start().
+Note for MAVSDK users: after the first `Offboard.set_*()` MAVSDK 4.x streams the last setpoint
+by itself at ~20 Hz of real time, before and after `start()`. The mock, like PX4, accepts
+OFFBOARD only after > 2 Hz for ~1 s of simulated time, so `start()` right after the first
+`set_*()` is refused and `start()` after waiting ~1.5 s of simulated time is accepted. At
+SPEEDUP 3 MAVSDK's 20 Hz is ~6.7 Hz of simulated time; at --speedup >= 10 it would be <= 2 Hz,
+too slow for the offboard rules.
 """
 
 from __future__ import annotations
@@ -40,12 +43,13 @@ async def first(gen: AsyncIterator[T], pred: Callable[[T], bool], timeout_s: flo
     raise AssertionError("subscription ended")  # pragma: no cover
 
 
-async def stream_setpoint(off: Any, sitl: MockSitl, sp: Any, sim_s: float) -> None:
-    """Call set_position_ned at ~10 Hz of simulated time for sim_s simulated seconds."""
-    end = sitl.sim_time_s + sim_s
-    while sitl.sim_time_s < end:
-        await off.set_position_ned(sp)
-        await asyncio.sleep(0.1 / SPEEDUP)
+async def stream_setpoint(off: Any, sitl: MockSitl, sp: Any, sim_s: float) -> int:
+    """Set the setpoint once and let MAVSDK stream it (20 Hz real) for sim_s simulated s;
+    returns how many setpoints the mock received meanwhile."""
+    n0 = sitl.stats().setpoints_received
+    await off.set_position_ned(sp)
+    await sitl.wait_sim_time(sitl.sim_time_s + sim_s)
+    return sitl.stats().setpoints_received - n0
 
 
 async def _fly() -> None:
@@ -82,12 +86,14 @@ async def _fly() -> None:
             assert pv.position.down_m == pytest.approx(-10.0, abs=0.4)
             assert await tel.in_air()
 
-            # OFFBOARD without a prior stream is refused ...
+            # OFFBOARD right after the first setpoint is refused (the stream MAVSDK starts
+            # with it is younger than 1 s) ...
             await off.set_position_ned(PositionNedYaw(0.0, 0.0, -10.0, 0.0))
             with pytest.raises(OffboardError):
                 await off.start()
-            # ... and accepted after > 2 Hz for about a second
-            await stream_setpoint(off, sitl, PositionNedYaw(0.0, 0.0, -10.0, 0.0), 1.5)
+            # ... and accepted once MAVSDK's own stream has run > 2 Hz for about a second
+            n = await stream_setpoint(off, sitl, PositionNedYaw(0.0, 0.0, -10.0, 0.0), 1.5)
+            assert n >= 6  # one set_position_ned(), ~10 sent: 0.5 s real at 20 Hz
             await off.start()
             await first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 10.0)
 
