@@ -596,9 +596,11 @@ class MockAutopilot:
             result = self._request_mode(mode_by_custom(self.flavor, msg.custom_mode), now_s)
         else:
             result = M.MAV_RESULT_DENIED
-        if not self.is_px4:  # ArduPilot acks SET_MODE with command = message id 11
-            self._send(self._mav.command_ack_encode(M.MAVLINK_MSG_ID_SET_MODE, result, 0, 0,
-                                                    msg.get_srcSystem(), msg.get_srcComponent()))
+        # ArduPilot acks SET_MODE with command = message id 11; PX4 turns it into a
+        # DO_SET_MODE vehicle command, and its commander acks that (command 176)
+        command = M.MAV_CMD_DO_SET_MODE if self.is_px4 else M.MAVLINK_MSG_ID_SET_MODE
+        self._send(self._mav.command_ack_encode(command, result, 0, 0,
+                                                msg.get_srcSystem(), msg.get_srcComponent()))
 
     def _on_request_data_stream(self, msg: Any, now_s: float) -> None:
         if self.is_px4 or not self._for_us(msg.target_system, msg.target_component):

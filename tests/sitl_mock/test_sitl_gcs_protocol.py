@@ -1,4 +1,4 @@
-"""The mission protocol over TCP with mavutil: downloads answered, uploads refused or cleared."""
+"""Mission protocol and PX4 SET_MODE over TCP with mavutil, as a ground station sees them."""
 
 from __future__ import annotations
 
@@ -87,3 +87,14 @@ def test_clear_accepted_and_upload_refused(flavor_fixture: str,
     assert _reply(conn, "MISSION_ACK").type == M.MAV_MISSION_UNSUPPORTED
     conn.mav.mission_count_send(1, 1, 0, M.MAV_MISSION_TYPE_MISSION)  # an empty upload clears
     assert _reply(conn, "MISSION_ACK").type == M.MAV_MISSION_ACCEPTED
+
+
+@pytest.mark.parametrize(("custom", "result"), [
+    ((3 << 24) | (4 << 16), M.MAV_RESULT_ACCEPTED),  # AUTO.LOITER
+    (6 << 16, M.MAV_RESULT_TEMPORARILY_REJECTED),  # OFFBOARD without a setpoint stream
+])
+def test_px4_set_mode_is_acked_as_do_set_mode(px4: Any, custom: int, result: int) -> None:
+    """PX4 answers SET_MODE with COMMAND_ACK command 176 (it got no answer at all)."""
+    px4.mav.set_mode_send(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom)
+    ack = _reply(px4, "COMMAND_ACK")
+    assert (ack.command, ack.result) == (M.MAV_CMD_DO_SET_MODE, result)
