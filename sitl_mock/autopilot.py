@@ -602,6 +602,14 @@ class MockAutopilot:
         self._send(self._mav.command_ack_encode(command, result, 0, 0,
                                                 msg.get_srcSystem(), msg.get_srcComponent()))
 
+    def _on_timesync(self, msg: Any, now_s: float) -> None:
+        """A request (tc1 == 0) is answered with tc1 = our clock (simulated ns since boot, as
+        PX4's and ArduPilot's boot clocks) and ts1 echoed; a reply (tc1 != 0) needs nothing."""
+        if msg.tc1 != 0:
+            return
+        now_ns = max(1, int(round((now_s - self._boot_t) * 1e9)))
+        self._send(self._mav.timesync_encode(now_ns, msg.ts1))
+
     def _on_request_data_stream(self, msg: Any, now_s: float) -> None:
         if self.is_px4 or not self._for_us(msg.target_system, msg.target_component):
             return  # PX4 ignores REQUEST_DATA_STREAM

@@ -1,4 +1,4 @@
-"""Mission protocol and PX4 SET_MODE over TCP with mavutil, as a ground station sees them."""
+"""Mission protocol, PX4 SET_MODE and TIMESYNC over TCP with mavutil, as a ground station sees them."""
 
 from __future__ import annotations
 
@@ -98,3 +98,16 @@ def test_px4_set_mode_is_acked_as_do_set_mode(px4: Any, custom: int, result: int
     px4.mav.set_mode_send(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom)
     ack = _reply(px4, "COMMAND_ACK")
     assert (ack.command, ack.result) == (M.MAV_CMD_DO_SET_MODE, result)
+
+
+@pytest.mark.parametrize("flavor_fixture", ["ap", "px4"])
+def test_timesync_request_is_answered_with_sim_time(flavor_fixture: str,
+                                                    request: pytest.FixtureRequest) -> None:
+    conn = request.getfixturevalue(flavor_fixture)
+    conn.mav.timesync_send(0, 123456789)
+    reply = conn.recv_match(type="TIMESYNC", blocking=True, timeout=3)
+    assert reply is not None, "no TIMESYNC reply"
+    assert reply.ts1 == 123456789
+    assert 1.0e9 <= reply.tc1 <= 30e9  # sim ns since boot: >= 1 s (the fixture waited), sane
+    conn.mav.timesync_send(5, 6)  # a reply from the client: no answer
+    assert conn.recv_match(type="TIMESYNC", blocking=True, timeout=0.5) is None
