@@ -70,6 +70,10 @@ _FORCE_BIT = 512
 _YAW_BIT = 1024
 _YAW_RATE_BIT = 2048
 
+# SET_POSITION_TARGET_LOCAL_NED frames flown (see MockAutopilot._to_local)
+_LOCAL_FRAMES = (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED,
+                 M.MAV_FRAME_BODY_OFFSET_NED)
+
 _LANDED_ON_GROUND = M.MAV_LANDED_STATE_ON_GROUND
 _LANDED_IN_AIR = M.MAV_LANDED_STATE_IN_AIR
 _LANDED_TAKEOFF = M.MAV_LANDED_STATE_TAKEOFF
@@ -263,6 +267,7 @@ class MockAutopilot:
             self.signer.advance(0.0)
         self._parsers: dict[Hashable, _Framer] = {}
         self._failed_kinds: set[str] = set()  # message types / commands whose handler raised
+        self._bad_frames_seen: set[tuple[str, int]] = set()  # unsupported setpoint frames
         self._codec = M.MAVLink(None)  # decodes only, never signs nor checks signatures
         self._out: list[bytes] = []
         self._after_ack: list[Any] = []
@@ -626,15 +631,20 @@ class MockAutopilot:
         self._stats.setpoints_received += 1
         self._stats.setpoints_unsupported_frame += 1
         self._stats.setpoints_rejected += 1
-        log.warning("%s in unsupported frame %d ignored", msg.get_type(), msg.coordinate_frame)
+        kind = (msg.get_type(), msg.coordinate_frame)
+        first = kind not in self._bad_frames_seen  # clients stream at 20 Hz: warn once
+        self._bad_frames_seen.add(kind)
+        log.log(logging.WARNING if first else logging.DEBUG,
+                "%s in unsupported frame %d ignored%s", *kind,
+                " (further ones logged at DEBUG)" if first else "")
 
     def _on_set_position_target_local_ned(self, msg: Any, now_s: float) -> None:
         if not self._for_us(msg.target_system, msg.target_component):
             return
-        if msg.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
+        if msg.coordinate_frame not in _LOCAL_FRAMES:
             self._unsupported_frame(msg)
             return
-        self._take_setpoint(msg, (msg.x, msg.y, msg.z), now_s)
+        self._take_setpoint(msg, (msg.x, msg.y, msg.z), now_s, msg.coordinate_frame)
 
     def _on_set_position_target_global_int(self, msg: Any, now_s: float) -> None:
         """lat/lon -> local NED around the origin (--home); alt per frame: GLOBAL(_INT) AMSL,
@@ -655,8 +665,26 @@ class MockAutopilot:
             self.config.home, GeoPoint(msg.lat_int / 1e7, msg.lon_int / 1e7, 0.0))
         self._take_setpoint(msg, (north, east, down), now_s)
 
-    def _take_setpoint(self, msg: Any, raw_p: Vec3, now_s: float) -> None:
-        """A SET_POSITION_TARGET_* with its position in local NED; the rest read from msg."""
+    def _to_local(self, frame: int, pos: Vec3, vel: Vec3, acc: Vec3) -> tuple[Vec3, Vec3, Vec3]:
+        """Offset/body frames -> LOCAL_NED, as ArduPilot Copter: BODY_NED and BODY_OFFSET_NED
+        rotate x/y of position, velocity and acceleration by the current yaw; LOCAL_OFFSET_NED,
+        BODY_NED and BODY_OFFSET_NED add the current position to the position."""
+        if frame in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED):
+            c, s = math.cos(self.state.yaw_rad), math.sin(self.state.yaw_rad)
+
+            def rot(v: Vec3) -> Vec3:
+                return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
+
+            pos, vel, acc = rot(pos), rot(vel), rot(acc)
+        if frame != M.MAV_FRAME_LOCAL_NED:
+            p = self.state.pos_ned_m
+            pos = (pos[0] + p[0], pos[1] + p[1], pos[2] + p[2])
+        return pos, vel, acc
+
+    def _take_setpoint(self, msg: Any, raw_p: Vec3, now_s: float,
+                       frame: int = M.MAV_FRAME_LOCAL_NED) -> None:
+        """A SET_POSITION_TARGET_* with its position in `frame` (one of _LOCAL_FRAMES); the
+        rest read from msg."""
         mask = msg.type_mask
         raw_v, raw_a = (msg.vx, msg.vy, msg.vz), (msg.afx, msg.afy, msg.afz)
 
@@ -670,6 +698,7 @@ class MockAutopilot:
 
         pos, vel = pick(raw_p, _POS_BITS), pick(raw_v, _VEL_BITS)
         acc = NAN3 if mask & _FORCE_BIT else pick(raw_a, _ACC_BITS)
+        pos, vel, acc = self._to_local(frame, pos, vel, acc)
         yaw = math.nan if mask & _YAW_BIT else msg.yaw
         yaw_rate = math.nan if mask & _YAW_RATE_BIT else msg.yaw_rate
         used = [raw_p[i] for i, b in enumerate(_POS_BITS) if not mask & b]

@@ -333,7 +333,7 @@ def test_non_finite_and_wrong_frame_setpoints_are_counted_and_not_flown() -> Non
     assert h.set_mode_px4(6) == 0
     h.setpoint(POS_ONLY, (math.nan, 0, -10))
     h.setpoint(POS_ONLY, (math.inf, 0, -10))
-    h.setpoint(POS_ONLY, (1, 2, 3), frame=M.MAV_FRAME_BODY_NED)
+    h.setpoint(POS_ONLY, (1, 2, 3), frame=M.MAV_FRAME_GLOBAL_INT)  # not a local frame
     h.setpoint(POS_ONLY | 0b111000, (math.nan, 0, -10))  # ignore bits don't make NaN legal
     st_ = h.ap.stats()
     assert st_.setpoints_non_finite == 3
