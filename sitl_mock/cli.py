@@ -16,6 +16,7 @@ from pathlib import Path
 from sitl_mock.config import BeaconConfig, BeaconKind, FaultConfig, Flavor, MockConfig, Window
 from sitl_mock.flavors import mode_by_name
 from sitl_mock.geo import GeoPoint, geodetic_to_ned
+from sitl_mock.params import ARDUPILOT_PARAMS, PX4_PARAMS, value_error
 from sitl_mock.runner import MockSitl
 from sitl_mock.signing import SigningConfig, read_key_file
 from sitl_mock.stats import MockStats
@@ -55,6 +56,20 @@ def _param(text: str) -> tuple[str, float]:
         return name.strip().upper(), float(value)
     except ValueError:
         raise argparse.ArgumentTypeError("--param must be NAME=VALUE") from None
+
+
+class ParamArgError(ValueError):
+    """A --param that names an unknown parameter or a value it cannot hold."""
+
+
+def _check_params(flavor: Flavor, params: list[tuple[str, float]]) -> None:
+    specs = {s.name: s for s in (PX4_PARAMS if flavor is Flavor.PX4 else ARDUPILOT_PARAMS)}
+    for name, value in params:
+        spec = specs.get(name)
+        why = (f"unknown {flavor.value} parameter" if spec is None
+               else value_error(spec, value))
+        if why is not None:
+            raise ParamArgError(f"--param {name}: {why}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -114,6 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def config_from_args(args: argparse.Namespace) -> MockConfig:
     flavor = Flavor(args.flavor)
+    _check_params(flavor, args.param)
     lat, lon, alt = _floats(args.home, 3, "--home")
     home = GeoPoint(lat, lon, alt)
     target: tuple[float, float] = (18.0, -12.0)
@@ -203,6 +219,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         config = config_from_args(args)
+    except ParamArgError as exc:
+        print(f"sitl-mock: {exc}", file=sys.stderr)
+        return 2
     except (ValueError, argparse.ArgumentTypeError) as exc:
         parser.error(str(exc))
     try:

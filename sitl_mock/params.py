@@ -105,6 +105,21 @@ def decode_value(wire: float, param_type: int, encoding: ParamEncoding) -> float
     return float(struct.unpack("<i", struct.pack("<f", wire))[0])
 
 
+_TYPE_NAMES = {INT8: "INT8", INT16: "INT16", INT32: "INT32", REAL32: "REAL32"}
+
+
+def value_error(spec: ParamSpec, value: float) -> str | None:
+    """Why `value` cannot be stored in `spec`'s parameter, or None if it can."""
+    if not math.isfinite(value):
+        return f"value {value} is not a finite number"
+    if spec.param_type in _INT_RANGES:
+        lo, hi = _INT_RANGES[spec.param_type]
+        if not lo <= value <= hi:
+            return (f"value {value:g} is out of the {_TYPE_NAMES[spec.param_type]} range "
+                    f"[{lo}, {hi}]")
+    return None
+
+
 class ParamTable:
     """Mutable store of one vehicle's parameters, in declaration order (that is the index)."""
 
@@ -115,6 +130,10 @@ class ParamTable:
         self._index = {s.name: i for i, s in enumerate(specs)}
         self._values = [float(s.default) for s in specs]
         for name, value in (overrides or {}).items():
+            i = self._index.get(name)
+            why = "unknown parameter" if i is None else value_error(specs[i], value)
+            if why is not None:
+                raise ValueError(f"parameter {name}: {why}")
             self.set(name, value)
 
     def __len__(self) -> int:
@@ -138,13 +157,9 @@ class ParamTable:
     def set(self, name: str, value: float) -> bool:
         """Store a value; False (and no change) if it is unknown, non-finite or out of range."""
         i = self._index.get(name)
-        if i is None or not math.isfinite(value):
+        if i is None or value_error(self.specs[i], value) is not None:
             return False
-        ptype = self.specs[i].param_type
-        if ptype in _INT_RANGES:
-            lo, hi = _INT_RANGES[ptype]
-            if not lo <= value <= hi:
-                return False
+        if self.specs[i].param_type in _INT_RANGES:
             value = float(round(value))
         self._values[i] = float(value)
         return True

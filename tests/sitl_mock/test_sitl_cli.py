@@ -14,6 +14,8 @@ import pytest
 from pymavlink import mavutil
 from sitl_support import POS_VEL
 
+from sitl_mock import Flavor, MockConfig, Simulation
+
 pytestmark = pytest.mark.timeout(60)
 M = mavutil.mavlink
 CMD = [sys.executable, "-m", "sitl_mock.cli"]
@@ -97,3 +99,26 @@ def test_cli_rejects_bad_arguments(args: list[str]) -> None:
     out = subprocess.run([*CMD, *args, "--duration", "0.1"], check=False, capture_output=True,
                          text=True, timeout=30)
     assert out.returncode == 2, (out.stdout, out.stderr)
+
+
+@pytest.mark.parametrize(("flavor", "param", "reason"), [
+    ("px4", "COM_OF_LOSS_T=nan", "not a finite number"),
+    ("px4", "MPC_XY_VEL_MAX=inf", "not a finite number"),
+    ("px4", "COM_OBL_RC_ACT=3e9", "out of the INT32 range"),
+    ("ardupilot", "DISARM_DELAY=300", "out of the INT8 range"),
+    ("ardupilot", "COM_OF_LOSS_T=1", "unknown ardupilot parameter"),
+])
+def test_cli_rejects_a_param_value_it_cannot_hold(flavor: str, param: str, reason: str) -> None:
+    """--param used to drop a NaN or out-of-range value silently and run with the default."""
+    out = subprocess.run([*CMD, "--flavor", flavor, "--connect", "udpin:127.0.0.1:0",
+                          "--param", param, "--duration", "0.1"],
+                         check=False, capture_output=True, text=True, timeout=30)
+    assert out.returncode == 2, (out.stdout, out.stderr)
+    name = param.split("=", maxsplit=1)[0]
+    assert out.stderr.startswith(f"sitl-mock: --param {name}: "), out.stderr
+    assert reason in out.stderr
+
+
+def test_config_params_out_of_range_raise() -> None:
+    with pytest.raises(ValueError, match="DISARM_DELAY: value 300 is out of the INT8 range"):
+        Simulation(MockConfig(flavor=Flavor.ARDUPILOT, params={"DISARM_DELAY": 300.0}))
