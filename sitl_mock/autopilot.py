@@ -286,7 +286,7 @@ class MockAutopilot:
             raise ValueError(f"unknown {self.flavor.value} parameter(s): {', '.join(unknown)}")
         self.params = ParamTable(specs, encoding, overrides)
         self._gains = dynamics.Gains()
-        self.state = State()
+        self.state = State(pos_ned_m=(config.start_ned_m[0], config.start_ned_m[1], 0.0))
         self.t_s = 0.0
         self.statustexts: list[str] = []
         self._pending_pilot = sorted(config.faults.pilot_mode_changes)
@@ -1274,7 +1274,9 @@ class MockAutopilot:
         g = self._home_geo()
         if g is None or self._home_ned is None:
             return None
-        h = self._home_ned
+        # PX4 sends home's local position; ArduPilot's send_home_position() passes x = y = z = 0
+        # (its local frame is the EKF origin, announced by GPS_GLOBAL_ORIGIN)
+        h = self._home_ned if self.is_px4 else (0.0, 0.0, 0.0)
         return self._mav.home_position_encode(
             int(round(g.lat_deg * 1e7)), int(round(g.lon_deg * 1e7)), int(round(g.alt_m * 1000)),
             h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,

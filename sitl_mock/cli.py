@@ -77,9 +77,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--flavor", choices=[f.value for f in Flavor], default="px4")
     p.add_argument("--connect", required=True,
                    help="udpout:HOST:PORT | udpin:HOST:PORT | tcpin:HOST:PORT | tcp:HOST:PORT")
-    p.add_argument("--home", default="46.55,7.98,2000", help="LAT,LON,ALT_AMSL of home")
+    p.add_argument("--home", default="46.55,7.98,2000",
+                   help="LAT,LON,ALT_AMSL of the local NED origin (the EKF origin)")
+    p.add_argument("--start", default="0,0",
+                   help="where the vehicle boots, N,E (m, local NED from --home); its home is "
+                        "set there")
     tg = p.add_mutually_exclusive_group()
-    tg.add_argument("--target", help="beacon position N,E (m, local NED from home)")
+    tg.add_argument("--target", help="beacon position N,E (m, local NED from --home)")
     tg.add_argument("--target-latlon", help="beacon position LAT,LON")
     p.add_argument("--beacon", choices=[k.value for k in BeaconKind] + ["none"], default="range")
     p.add_argument("--sigma", type=float, default=None,
@@ -132,6 +136,7 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
     _check_params(flavor, args.param)
     lat, lon, alt = _floats(args.home, 3, "--home")
     home = GeoPoint(lat, lon, alt)
+    start_n, start_e = _floats(args.start, 2, "--start")
     target: tuple[float, float] = (18.0, -12.0)
     if args.target:
         n, e = _floats(args.target, 2, "--target")
@@ -169,7 +174,8 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
                          gps_loss=tuple(args.gps_loss),
                          pilot_mode_changes=tuple(args.pilot_mode_change),
                          reboot_at_s=tuple(args.reboot_at))
-    return MockConfig(flavor=flavor, home=home, target_ned_m=target, seed=args.seed,
+    return MockConfig(flavor=flavor, home=home, target_ned_m=target,
+                      start_ned_m=(start_n, start_e), seed=args.seed,
                       speedup=args.speedup, ekf_delay_s=args.ekf_delay,
                       max_speed_m_s=args.max_speed, max_accel_m_s2=args.max_accel,
                       wind_ned_m_s=(wn, we, wd), pos_noise_m=args.pos_noise,

@@ -100,8 +100,9 @@ class FaultConfig:
 @dataclass(frozen=True, slots=True)
 class MockConfig:
     flavor: Flavor = Flavor.PX4
-    home: GeoPoint = GeoPoint(46.55, 7.98, 2000.0)
-    target_ned_m: tuple[float, float] = (18.0, -12.0)
+    home: GeoPoint = GeoPoint(46.55, 7.98, 2000.0)  # the local NED origin (= the EKF origin)
+    target_ned_m: tuple[float, float] = (18.0, -12.0)  # from the origin
+    start_ned_m: tuple[float, float] = (0.0, 0.0)  # where the vehicle stands at boot (N, E)
     seed: int = 0
     speedup: float = 1.0
     physics_hz: float = 50.0
@@ -124,6 +125,8 @@ class MockConfig:
             raise ValueError("physics_hz must be > 0")
         if self.pos_noise_m < 0:
             raise ValueError("pos_noise_m must be >= 0")
+        if not all(math.isfinite(x) for x in self.start_ned_m):
+            raise ValueError("start_ned_m must be finite")
 
     @property
     def effective_ekf_delay_s(self) -> float:
