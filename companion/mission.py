@@ -964,6 +964,7 @@ class Mission:
             estimates=list(self._estimates), solve_times_s=list(self._solve_times),
             endpoint_stats={"frames": st.frames, "bad_frames": st.bad_frames,
                             "unknown_frames": st.unknown_frames, "invalid_values": st.invalid_values,
+                            "duplicate_measurements": st.duplicate_measurements,
                             "sent_frames": st.sent_frames})
 
 

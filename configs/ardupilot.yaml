@@ -20,7 +20,7 @@ link:
 beacon:
   source: named_value_float   # BCN_RNG (metres) from the beacon receiver component
   range_name: BCN_RNG
-  component: null             # any component; set the receiver's id (e.g. 158) to pin it
+  component: null             # any component (named_value_float only; distance_sensor needs the id)
   silence_timeout_s: 10.0
 vehicle:
   max_speed_m_s: 1.0

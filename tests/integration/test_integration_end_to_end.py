@@ -11,13 +11,15 @@ import math
 import pytest
 
 TARGETS = {"px4": (12.0, -9.0), "ardupilot": (-10.0, 8.0)}
+START = (6.0, -4.0)  # the vehicle boots and arms away from the EKF origin: home is not the origin
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_mission_localizes_the_target_within_limits(run_mission, flavor: str) -> None:
     target = TARGETS[flavor]
-    run = run_mission(flavor, target=target, seed=3, overrides={"termination.max_time_s": 150.0})
+    run = run_mission(flavor, target=target, seed=3, overrides={"termination.max_time_s": 150.0},
+                      mock_extra=["--start", f"{START[0]:g},{START[1]:g}"])
     rep = run.report
     r_t = run.cfg.termination.radius_m
 
@@ -29,7 +31,8 @@ def test_mission_localizes_the_target_within_limits(run_mission, flavor: str) ->
     est = rep["estimate"]
     assert math.hypot(est["north_m"] - target[0], est["east_m"] - target[1]) == pytest.approx(
         rep["estimate_error_m"])
-    # the estimate's geodetic position is consistent with its local one (home 46.55, 7.98)
+    # the estimate's geodetic position is consistent with its local one (EKF origin 46.55, 7.98;
+    # home, where the vehicle armed, is START from it: ArduPilot's HOME_POSITION does not say so)
     assert est["lat"] is not None and est["lon"] is not None
     lat0, lon0 = 46.55, 7.98
     north = math.radians(est["lat"] - lat0) * 6_378_137.0
