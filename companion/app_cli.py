@@ -24,7 +24,7 @@ from typing import Any
 import yaml
 
 from companion.config import Config, replace_path
-from companion.errors import ConfigError
+from companion.errors import CompanionError, ConfigError
 from companion.mission import Mission, MissionResult, Status
 from companion.planner import Planner
 from companion.report import build_report, plot_mission, write_report
@@ -101,6 +101,44 @@ def summarize(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def run_mission(mission: Mission) -> MissionResult:
+    """``asyncio.run(mission.run())``, with SIGINT and SIGTERM (systemd stopping the service)
+    turned into a stop request: the mission hands the vehicle back to a hover and returns its
+    result, so that the report is written. A second signal cuts the hand-back short."""
+
+    async def main() -> MissionResult:
+        loop = asyncio.get_running_loop()
+        task = asyncio.current_task()
+        assert task is not None
+
+        def on_signal(signum: int, _frame: Any) -> None:
+            mission.request_stop(signal.Signals(signum).name)
+            loop.call_soon_threadsafe(task.cancel)
+
+        try:
+            previous = {sig: signal.signal(sig, on_signal) for sig in STOP_SIGNALS}
+        except ValueError:  # not the main thread: no signal handling here
+            previous = {}
+        try:
+            return await mission.run()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+    return asyncio.run(main())
+
+
+def exit_code(report: dict[str, Any]) -> int:
+    """0 localized, 1 not, 128 + signal number when stopped by a signal (130 SIGINT, 143 SIGTERM)."""
+    stopped = report.get("stopped_by")
+    if stopped in {sig.name for sig in STOP_SIGNALS}:
+        return 128 + int(signal.Signals[stopped])
+    return 0 if report["localized"] else 1
+
+
 def _finish(res: MissionResult, cfg: Config, out: Path, truth: tuple[float, float] | None,
             mission: Mission) -> dict[str, Any]:
     lat_lon: tuple[float | None, float | None] = (None, None)
@@ -126,15 +164,15 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
     out = mission_dir(Path(args.log_dir or cfg.mission.log_dir))
     status = StatusLine()
     mission = Mission(cfg, log_dir=out, on_status=status)
-    print(f"companion: {cfg.link.url}, logs in {out}", file=sys.stderr)
+    print(f"companion: config {args.config}, link {cfg.link.url}, logs in {out}", file=sys.stderr)
     try:
-        res = asyncio.run(mission.run())
+        res = run_mission(mission)
     finally:
         status.close()
     report = _finish(res, cfg, out, None, mission)
     print(summarize(report))
     print(f"report        : {out / 'report.json'}, plot {out / 'mission.png'}")
-    return 0 if res.localized else 1
+    return exit_code(report)
 
 
 # ------------------------------------------------------------------------------------ demo
@@ -195,8 +233,13 @@ def run_demo_mission(cfg: Config, *, flavor: str, target: tuple[float, float], s
     stats_path = out / "mock_stats.json"
     planner = None if planner_factory is None else planner_factory(cfg)
     mission = Mission(cfg, log_dir=mission_dir(out / "logs"), on_status=status, planner=planner)
-    with mock_process(flavor, port, target, seed, sigma, stats_path, mock_extra):
-        res = asyncio.run(mission.run())
+    with mock_process(flavor, port, target, seed, sigma, stats_path, mock_extra) as proc:
+        res = run_mission(mission)
+        if proc.poll() is not None:  # it was to run until stopped: it failed on its own
+            log_path = stats_path.with_name("mock_stderr.log")
+            tail = log_path.read_text(encoding="utf-8", errors="replace").strip().splitlines()[-3:]
+            raise CompanionError(f"the mock autopilot exited with status {proc.returncode}: "
+                                 + (" | ".join(tail) or "no output") + f" (log: {log_path})")
     report = _finish(res, cfg, out, target, mission)
     stats = json.loads(stats_path.read_text()) if stats_path.exists() else None
     return report, stats
@@ -220,7 +263,7 @@ def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
               f"non-finite, max commanded speed {stats['max_commanded_horizontal_speed_m_s']:.2f} m/s, "
               f"setpoint gap max {gap['max_s'] * 1e3:.0f} ms")
     print(f"report        : {out / 'report.json'}, plot {out / 'mission.png'}")
-    return 0 if report["localized"] else 1
+    return exit_code(report)
 
 
 # ------------------------------------------------------------------------------------ bench stream

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ from companion.errors import CompanionError, ConfigError
 
 log = logging.getLogger("companion")
 
+EXIT_INTERNAL_ERROR = 70  # EX_SOFTWARE: 0 localized, 1 not, 2 bad config or usage, 128 + n signal n
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "default.yaml"
 
 
@@ -27,6 +29,8 @@ def parse_pair(text: str) -> tuple[float, float]:
         a, b = (float(x) for x in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected two numbers as N,E, got {text!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise argparse.ArgumentTypeError(f"expected two finite numbers as N,E, got {text!r}")
     return a, b
 
 
@@ -188,10 +192,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def _add_app_parsers(sub: Any) -> None:
     """``companion run`` and ``companion demo``: the MAVLink application (companion/app_cli.py)."""
     r = sub.add_parser("run", help="fly a mission on a real vehicle or SITL")
-    r.add_argument("--config", help="YAML config (e.g. configs/px4.yaml, configs/ardupilot.yaml)")
+    r.add_argument("--config", required=True,
+                   help="YAML config of the vehicle (start from configs/px4.yaml or configs/ardupilot.yaml); "
+                   "required: the demo's configs/default.yaml takes off on its own")
     r.add_argument("--url", help="connection string, overrides link.url (udpin:0.0.0.0:14540, "
                    "tcp:127.0.0.1:5760, /dev/ttyAMA0,921600)")
-    r.add_argument("--flavour", choices=["auto", "px4", "ardupilot"], help="overrides link.flavour")
+    r.add_argument("--flavour", "--flavor", dest="flavour", choices=["auto", "px4", "ardupilot"],
+                   help="overrides link.flavour")
     r.add_argument("--auto-takeoff", action="store_true", help="arm and take off (mission.auto_takeoff)")
     r.add_argument("--log-dir", help="base directory of the mission logs (overrides mission.log_dir)")
     r.add_argument("--set", action="append", metavar="KEY=VALUE",
@@ -269,6 +276,10 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt:
         return 130
+    except Exception as exc:  # a bug: say so, with the traceback in the log, and a distinct status
+        log.critical("internal error", exc_info=True)
+        print(f"companion: internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_INTERNAL_ERROR
 
 
 if __name__ == "__main__":

@@ -28,9 +28,10 @@ from companion.errors import ConfigError
 
 
 def num(default: float | int | None, *, ge: float | None = None, gt: float | None = None,
-        le: float | None = None, lt: float | None = None, doc: str = "") -> Any:
-    """A numeric field with bounds, checked at load time."""
-    return field(default=default, metadata={"ge": ge, "gt": gt, "le": le, "lt": lt, "doc": doc})
+        le: float | None = None, lt: float | None = None, doc: str = "", required: bool = False) -> Any:
+    """A numeric field with bounds, checked at load time; ``required``: the YAML must give it."""
+    return field(default=default, metadata={"ge": ge, "gt": gt, "le": le, "lt": lt, "doc": doc,
+                                            "required": required})
 
 
 # --------------------------------------------------------------------------------------------
@@ -51,9 +52,11 @@ class VehicleConfig:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Obstacle:
-    north_m: float = num(0.0)
-    east_m: float = num(0.0)
-    radius_m: float = num(1.0, gt=0.0)
+    """A no-fly disc; every field must be given (a default would put it on the start point)."""
+
+    north_m: float = num(0.0, required=True)
+    east_m: float = num(0.0, required=True)
+    radius_m: float = num(1.0, gt=0.0, required=True)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -325,10 +328,20 @@ def load_config(path: str | Path) -> Config:
     except _DuplicateKey as exc:
         raise ConfigError(exc.path, f"duplicate key in {p} (line {exc.line})") from exc
     except yaml.YAMLError as exc:
-        raise ConfigError("", f"{p}: not valid YAML: {exc}") from exc
+        raise ConfigError("", f"{p}: not valid YAML: {_one_line(exc)}") from exc
     if data is None:
         data = {}
     return config_from_dict(data)
+
+
+def _one_line(exc: yaml.YAMLError) -> str:
+    """PyYAML's message without its multi-line excerpt: the problem and where."""
+    problem = getattr(exc, "problem", None) or getattr(exc, "context", None)
+    mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
+    if problem is None:
+        return " ".join(str(exc).split())
+    where = "" if mark is None else f" at line {mark.line + 1}, column {mark.column + 1}"
+    return f"{problem}{where}"
 
 
 class _DuplicateKey(yaml.YAMLError):
@@ -398,7 +411,7 @@ def _set_in(d: Any, keys: list[str], value: Any, prefix: str) -> dict[str, Any]:
         raise ConfigError(prefix, f"is not a section, cannot set {'.'.join(keys)} in it")
     path = _join(prefix, keys[0])
     if keys[0] not in d:
-        raise ConfigError(path, "unknown key")
+        raise ConfigError(path, f"unknown key (known keys: {', '.join(sorted(d))})")
     out = dict(d)
     out[keys[0]] = value if len(keys) == 1 else _set_in(out[keys[0]], keys[1:], value, path)
     return out
@@ -419,6 +432,8 @@ def _build(cls: type, data: Any, path: str) -> Any:
             raise ConfigError(_join(path, str(key)), f"unknown key (known keys: {known})")
     kwargs = {}
     for name, f in fields.items():
+        if f.metadata.get("required") and name not in data:
+            raise ConfigError(_join(path, name), "missing (required)")
         if name in data:
             kwargs[name] = _coerce(hints[name], data[name], _join(path, name), f.metadata)
     obj = cls(**kwargs)

@@ -140,6 +140,7 @@ class MissionResult:
     estimates: list[tuple[float, float, float, float]]  # (t, north, east, sigma)
     solve_times_s: list[float]
     endpoint_stats: dict[str, Any] = field(default_factory=dict)
+    stopped_by: str | None = None  # SIGTERM, SIGINT, ...: the mission was stopped, not finished
 
 
 class Mission:
@@ -187,6 +188,7 @@ class Mission:
         self._last_boot_s: float | None = None
         self._lost_reason = "the pilot took the vehicle"  # why OVERRIDDEN: the pilot, or a disarm
         self._lost_disarmed = False
+        self.stop_request: str | None = None  # why the mission is being stopped, if it is
 
     # ------------------------------------------------------------------ time and logging
 
@@ -241,7 +243,14 @@ class Mission:
             async with Link(endpoint, lc.url, healthy=self._healthy,
                             link_timeout_s=lc.heartbeat_timeout_s, clock=self.clock) as link:
                 self._link = link
-                await self._run_tasks(link)
+                try:
+                    await self._run_tasks(link)
+                except asyncio.CancelledError:
+                    _uncancel()
+                    await self._stop_on_request(link)
+        except asyncio.CancelledError:  # before the link was open, or a second stop request
+            _uncancel()
+            self._stopped()
         except (OSError, CompanionError) as exc:
             self._reason = self._reason or f"{type(exc).__name__}: {exc}"
             log.error("mission stopped: %s", self._reason)
@@ -255,6 +264,63 @@ class Mission:
                     reason=result.reason, counters=vars(self.counters))
         self._jlog.close()
         return result
+
+    def _why_silent(self, link: Link) -> str:
+        """What the link saw instead of an autopilot HEARTBEAT, for the reason of an abort."""
+        ep = link.endpoint
+        parts = []
+        error = getattr(link.transport, "last_error", None)
+        if error:
+            parts.append(f"{self.cfg.link.url}: {error}")
+        sig = ep.signing_stats
+        refused = 0
+        if sig is not None:
+            refused = sig.unsigned_rejected + sig.bad_signature_rejected + sig.replay_rejected
+        if sig is not None and refused:
+            parts.append(f"{refused} frames refused by signing ({sig.bad_signature_rejected} with a wrong "
+                         f"signature: another key?, {sig.unsigned_rejected} unsigned)")
+        frames = ep.stats.frames
+        if frames:
+            parts.append(f"{frames} frames received, no HEARTBEAT of system {ep.target_system}'s autopilot")
+        elif not refused:
+            parts.append("nothing received")
+        return "; " + "; ".join(parts)
+
+    def request_stop(self, why: str) -> None:
+        """Record why the mission is being stopped (``SIGTERM``, ``SIGINT``); the caller then
+        cancels :meth:`run`, which hands the vehicle back to a hover and returns its result."""
+        if self.stop_request is None:
+            self.stop_request = why
+
+    def _stopped(self) -> None:
+        why = self.stop_request or "cancelled"
+        self._streaming = False
+        self._reason = self._reason or f"stopped ({why})"
+        if not self.sup.done:
+            self.sup.fire(Event.ABORT, self.now(), f"stopped ({why})")
+
+    async def _stop_on_request(self, link: Link) -> None:
+        """Stopped while it may be commanding (the service stopped, Ctrl-C): leave the vehicle
+        hovering in the autopilot's own hold mode, never to its offboard-loss failsafe (PX4's
+        default COM_OBL_RC_ACT descends without holding position). Streams the brake to a hover
+        until the autopilot accepts the mode, as a final action does; sends nothing if the pilot
+        has the vehicle or the companion was not commanding it."""
+        ap = self._ap
+        commanding = self._streaming and self.sup.state in (State.ENGAGING, State.SEARCH, State.HOLD,
+                                                             State.LOCALIZED)
+        if commanding and ap is not None and link.state is LinkState.UP and self._pilot_has_it(ap) is None:
+            why = self.stop_request or "cancelled"
+            log.warning("stopping (%s): handing the vehicle to %s", why, "a hover in its own hold mode")
+            self._statustext(f"stopping ({why}): hold", MAV_SEVERITY_WARNING)
+            self._hold_commanded()
+            streamer = asyncio.create_task(self._streamer(link), name="final streamer")
+            try:
+                await self._finish(ap, "hover")
+            finally:
+                streamer.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await streamer
+        self._stopped()
 
     async def _run_tasks(self, link: Link) -> None:
         async with asyncio.TaskGroup() as tg:
@@ -550,7 +616,7 @@ class Mission:
         try:
             await link.wait_link_up(lc.connect_timeout_s)
         except LinkLost:
-            self._reason = f"no autopilot HEARTBEAT within {lc.connect_timeout_s:g} s"
+            self._reason = f"no autopilot HEARTBEAT within {lc.connect_timeout_s:g} s{self._why_silent(link)}"
             self._fire(Event.ABORT, "no autopilot")
             return
         flavour = None if lc.flavour == "auto" else lc.flavour
@@ -955,7 +1021,7 @@ class Mission:
         tt = None
         if localized and self._search_start is not None and self._localized_at is not None:
             tt = self._localized_at - self._search_start
-        st = endpoint.stats
+        st, signing = endpoint.stats, endpoint.signing_stats
         return MissionResult(
             localized=localized, time_to_localize_s=tt, estimate=est, origin_lla=self._origin,
             flavour=None if self._ap is None else self._ap.flavour.value, final_state=self.sup.state.value,
@@ -965,7 +1031,17 @@ class Mission:
             endpoint_stats={"frames": st.frames, "bad_frames": st.bad_frames,
                             "unknown_frames": st.unknown_frames, "invalid_values": st.invalid_values,
                             "duplicate_measurements": st.duplicate_measurements,
-                            "sent_frames": st.sent_frames})
+                            "sent_frames": st.sent_frames,
+                            "signing": None if signing is None else dataclasses.asdict(signing)},
+            stopped_by=self.stop_request)
+
+
+def _uncancel() -> None:
+    """The mission handles the cancellation it was sent (a stop request) and ends normally; the
+    task's pending-cancel count goes back so that timeouts inside the final hold still work."""
+    task = asyncio.current_task()
+    if task is not None:
+        task.uncancel()
 
 
 def _home_origin(home: HomePosition) -> tuple[float, float, float]:

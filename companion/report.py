@@ -44,6 +44,7 @@ def build_report(res: MissionResult, cfg: Config, *, truth_ne_m: tuple[float, fl
         "flavour": res.flavour,
         "final_state": res.final_state,
         "reason": res.reason,
+        "stopped_by": res.stopped_by,
         "origin_lla": res.origin_lla,
         "counters": vars(res.counters),
         "solve_time_ms": _stats_ms(res.solve_times_s),
@@ -113,7 +114,10 @@ def plot_mission(res: MissionResult, cfg: Config, path: Path, *,
     ax2.set_xlabel("time since first estimate [s]")
     ax2.set_ylabel("metres")
     ax2.grid(True, which="both", alpha=0.3)
-    ax2.legend(loc="best", fontsize=8)
+    if res.estimates:
+        ax2.legend(loc="best", fontsize=8)
+    else:
+        ax2.text(0.5, 0.5, "no estimate", transform=ax2.transAxes, ha="center", va="center", color="0.4")
     ax2.set_title("Estimate error and uncertainty", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

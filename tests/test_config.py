@@ -53,10 +53,10 @@ def test_partial_section_keeps_other_defaults() -> None:
 def test_obstacles_are_a_tuple_of_values() -> None:
     cfg = config_from_dict({"area": {"obstacles": [
         {"north_m": 5, "east_m": -3.5, "radius_m": 2},
-        {"radius_m": 0.5},
+        {"north_m": 0, "east_m": 0, "radius_m": 0.5},
     ]}})
     assert cfg.area.obstacles == (Obstacle(north_m=5.0, east_m=-3.5, radius_m=2.0),
-                                  Obstacle(radius_m=0.5))
+                                  Obstacle(north_m=0.0, east_m=0.0, radius_m=0.5))
     assert isinstance(cfg.area.obstacles, tuple)
     assert all(isinstance(o.north_m, float) for o in cfg.area.obstacles)
 
@@ -70,7 +70,7 @@ def test_values_are_frozen_and_keyword_only() -> None:
 
 
 def test_as_dict_round_trip() -> None:
-    cfg = config_from_dict({"area": {"obstacles": [{"north_m": 1.0, "radius_m": 3.0}]},
+    cfg = config_from_dict({"area": {"obstacles": [{"north_m": 1.0, "east_m": 0.0, "radius_m": 3.0}]},
                             "measurement": {"kind": "rss", "rss": {"sigma_db": 3.0}}})
     d = as_dict(cfg)
     assert d["area"]["obstacles"] == [{"north_m": 1.0, "east_m": 0.0, "radius_m": 3.0}]
@@ -99,9 +99,10 @@ BAD: list[tuple[str, dict[str, Any], str, str]] = [
     ("unknown in solver", {"planner": {"solver": {"linear_solver": "ma27"}}},
      "planner.solver.linear_solver", "unknown key"),
     ("unknown in rss", {"measurement": {"rss": {"p0": -40}}}, "measurement.rss.p0", "unknown key"),
-    ("unknown in obstacle", {"area": {"obstacles": [{"north_m": 1.0, "r": 2.0}]}},
+    ("unknown in obstacle", {"area": {"obstacles": [{"north_m": 1.0, "east_m": 0.0, "r": 2.0}]}},
      "area.obstacles[0].r", "unknown key"),
-    ("bad second obstacle", {"area": {"obstacles": [{}, {"radius_m": 0.0}]}},
+    ("bad second obstacle", {"area": {"obstacles": [{"north_m": 1, "east_m": 2, "radius_m": 3},
+                                                    {"north_m": 1, "east_m": 2, "radius_m": 0.0}]}},
      "area.obstacles[1].radius_m", "> 0"),
     ("obstacle not a mapping", {"area": {"obstacles": [5]}}, "area.obstacles[0]", "mapping"),
     ("obstacles not a list", {"area": {"obstacles": {"north_m": 1.0}}}, "area.obstacles", "list"),
@@ -126,7 +127,8 @@ BAD: list[tuple[str, dict[str, Any], str, str]] = [
     ("inf unbounded", {"vehicle": {"start_east_m": INF}}, "vehicle.start_east_m", "finite"),
     ("-inf unbounded", {"area": {"north_min_m": -INF}}, "area.north_min_m", "finite"),
     ("nan bounded", {"measurement": {"sigma_m": NAN}}, "measurement.sigma_m", "finite"),
-    ("inf obstacle", {"area": {"obstacles": [{"east_m": INF}]}}, "area.obstacles[0].east_m",
+    ("inf obstacle", {"area": {"obstacles": [{"north_m": 1, "east_m": INF, "radius_m": 1}]}},
+     "area.obstacles[0].east_m",
      "finite"),
     ("elevated < 2 order", {"planner": {"order": 16, "elevated_order": 30}},
      "planner.elevated_order", "2 * order"),
@@ -183,8 +185,8 @@ def test_replace_path_returns_a_validated_copy() -> None:
     assert cfg.planner.weights.fim == 1.0  # the original is untouched
     assert new.planner.order == cfg.planner.order
     assert replace_path(cfg, "measurement.kind", "rss").measurement.kind == "rss"
-    obst = replace_path(cfg, "area.obstacles", [{"north_m": 2.0, "radius_m": 1.5}])
-    assert obst.area.obstacles == (Obstacle(north_m=2.0, radius_m=1.5),)
+    obst = replace_path(cfg, "area.obstacles", [{"north_m": 2.0, "east_m": 0.0, "radius_m": 1.5}])
+    assert obst.area.obstacles == (Obstacle(north_m=2.0, east_m=0.0, radius_m=1.5),)
 
 
 def test_replace_path_validates_like_a_load() -> None:

@@ -243,6 +243,7 @@ class _Reconnecting(_StreamTransport):
         self._closed = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
         self.reconnects = 0
+        self.last_error: str | None = None  # why the last attempt to open failed, until one works
 
     async def _open(self, make: Callable[[], _Stream]) -> _Stream:
         raise NotImplementedError
@@ -280,10 +281,13 @@ class _Reconnecting(_StreamTransport):
                 try:
                     self._stream = await self._open(self._make(attempt))
                 except OSError as exc:
+                    self.last_error = exc.strerror or str(exc)
                     log.debug("%s: open failed: %s", self._what, exc)
-                except Exception:  # keep trying: a dead reconnect task would never reopen
+                except Exception as exc:  # keep trying: a dead reconnect task would never reopen
+                    self.last_error = f"{type(exc).__name__}: {exc}"
                     log.warning("%s: open failed", self._what, exc_info=True)
                 else:
+                    self.last_error = None
                     if was_up:
                         self.reconnects += 1
                     log.info("%s: %s", self._what, "reopened" if was_up else "open")
