@@ -279,9 +279,9 @@ class Autopilot:
                 await self.link.set_param(check.name, check.safe_value, timeout_s=self.command_timeout_s)
                 values[check.name] = check.safe_value
                 fixed.append(f"{check.name}: {value:g} -> {check.safe_value:g}")
+                log.info("%s; set to %g", text, check.safe_value)
             else:
-                warnings.append(text)
-            log.warning("%s", text)
+                warnings.append(text)  # the caller reports these (log, STATUSTEXT, mission log)
         return SafetyReport(values, tuple(warnings), tuple(fixed))
 
 
