@@ -8,6 +8,7 @@ import contextlib
 import json
 import logging
 import math
+import re
 import signal
 import sys
 from collections.abc import Sequence
@@ -72,8 +73,42 @@ def _check_params(flavor: Flavor, params: list[tuple[str, float]]) -> None:
             raise ParamArgError(f"--param {name}: {why}")
 
 
+_NEGATIVE_VALUE = re.compile(r"-[0-9.]")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse takes a value such as "-25,15" (``--target -25,15``) for an option string: it
+    only knows bare negative numbers ("-25", "-2.5"). Before parsing, a token that starts with
+    '-' and a digit or '.' and follows an option that takes one value is joined to it
+    (``--target=-25,15``)."""
+
+    def parse_known_args(  # type: ignore[override]
+            self, args: Sequence[str] | None = None,
+            namespace: argparse.Namespace | None = None) -> tuple[argparse.Namespace, list[str]]:
+        argv = list(sys.argv[1:] if args is None else args)
+        return super().parse_known_args(self._join_negative_values(argv), namespace)
+
+    def _join_negative_values(self, argv: list[str]) -> list[str]:
+        out: list[str] = []
+        i = 0
+        while i < len(argv):
+            a = argv[i]
+            if a == "--":
+                out.extend(argv[i:])
+                break
+            action = self._option_string_actions.get(a)
+            if (action is not None and action.nargs is None and i + 1 < len(argv)
+                    and _NEGATIVE_VALUE.match(argv[i + 1])):
+                out.append(f"{a}={argv[i + 1]}")
+                i += 2
+                continue
+            out.append(a)
+            i += 1
+        return out
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sitl-mock", description=__doc__)
+    p = _Parser(prog="sitl-mock", description=__doc__)
     p.add_argument("--flavor", choices=[f.value for f in Flavor], default="px4")
     p.add_argument("--connect", required=True,
                    help="udpout:HOST:PORT | udpin:HOST:PORT | tcpin:HOST:PORT | tcp:HOST:PORT")

@@ -15,6 +15,8 @@ from pymavlink import mavutil
 from sitl_support import POS_VEL
 
 from sitl_mock import Flavor, MockConfig, Simulation
+from sitl_mock.cli import build_parser, config_from_args
+from sitl_mock.geo import GeoPoint
 
 pytestmark = pytest.mark.timeout(60)
 M = mavutil.mavlink
@@ -122,3 +124,45 @@ def test_cli_rejects_a_param_value_it_cannot_hold(flavor: str, param: str, reaso
 def test_config_params_out_of_range_raise() -> None:
     with pytest.raises(ValueError, match="DISARM_DELAY: value 300 is out of the INT8 range"):
         Simulation(MockConfig(flavor=Flavor.ARDUPILOT, params={"DISARM_DELAY": 300.0}))
+
+
+@pytest.mark.parametrize(("args", "field", "expected"), [
+    (["--target", "-25,15"], "target_ned_m", (-25.0, 15.0)),
+    (["--target", "-.5,2"], "target_ned_m", (-0.5, 2.0)),
+    (["--start", "-5,3"], "start_ned_m", (-5.0, 3.0)),
+    (["--wind", "-2,0,0"], "wind_ned_m_s", (-2.0, 0.0, 0.0)),
+    (["--home", "-33.86,151.2,50"], "home", GeoPoint(-33.86, 151.2, 50.0)),
+])
+def test_cli_takes_negative_values_space_separated(args: list[str], field: str,
+                                                   expected: object) -> None:
+    """argparse used to take "-25,15" for an option: "argument --target: expected one
+    argument"."""
+    parsed = build_parser().parse_args(["--connect", "udpout:127.0.0.1:14540", *args])
+    assert getattr(config_from_args(parsed), field) == expected
+
+
+def test_cli_takes_a_southern_target_latlon() -> None:
+    parsed = build_parser().parse_args(["--connect", "udpin:127.0.0.1:0", "--home",
+                                        "-33.86,151.2,50", "--target-latlon", "-33.8599,151.2"])
+    n, e = config_from_args(parsed).target_ned_m
+    assert n == pytest.approx(11.1, abs=0.1) and e == pytest.approx(0.0, abs=1e-6)
+
+
+def test_cli_negative_values_leave_other_arguments_alone() -> None:
+    parsed = build_parser().parse_args(["--connect", "udpin:127.0.0.1:0", "--sigma", "-1",
+                                        "--beacon-heartbeat", "--target=-3,4", "--wind",
+                                        "1,-2,0"])
+    assert (parsed.sigma, parsed.beacon_heartbeat, parsed.target, parsed.wind) == (
+        -1.0, True, "-3,4", "1,-2,0")
+
+
+def test_cli_runs_with_negative_values(tmp_path: Path) -> None:
+    stats = tmp_path / "s.json"
+    out = subprocess.run([*CMD, "--connect", "udpin:127.0.0.1:0", "--speedup", "20",
+                          "--duration", "1", "--stats-json", str(stats),
+                          "--home", "-33.86,151.2,50", "--target", "-25,15", "--wind", "-2,0,0",
+                          "--start", "-5,3"],
+                         check=False, capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    assert "target N=-25.00 E=15.00" in out.stdout
+    assert json.loads(stats.read_text())["target_ned_m"] == [-25.0, 15.0, 0.0]
