@@ -111,6 +111,24 @@ _EKF_ALIGNING = (
     | M.EKF_CONST_POS_MODE
 )
 
+# PX4 ESTIMATOR_STATUS flags (EKF2's solution status; ESTIMATOR_STATUS_FLAGS in MAVLink common):
+# good = GPS fused; aligning = attitude and baro height, no horizontal aiding (constant position).
+_EST_GOOD = (
+    M.ESTIMATOR_ATTITUDE | M.ESTIMATOR_VELOCITY_HORIZ | M.ESTIMATOR_VELOCITY_VERT
+    | M.ESTIMATOR_POS_HORIZ_REL | M.ESTIMATOR_POS_HORIZ_ABS | M.ESTIMATOR_POS_VERT_ABS
+    | M.ESTIMATOR_PRED_POS_HORIZ_REL | M.ESTIMATOR_PRED_POS_HORIZ_ABS
+)
+_EST_ALIGNING = (
+    M.ESTIMATOR_ATTITUDE | M.ESTIMATOR_VELOCITY_VERT | M.ESTIMATOR_POS_VERT_ABS
+    | M.ESTIMATOR_CONST_POS_MODE
+)
+
+# The simulated GPS receiver's 1-sigma accuracies (GPS_RAW_INT h_acc / v_acc).
+GPS_H_ACC_M = 0.9
+GPS_V_ACC_M = 1.8
+# ESTIMATOR_STATUS accuracy while the estimator has no absolute position (the mock's choice).
+NO_POSITION_ACCURACY_M = 100.0
+
 # ArduPilot REQUEST_DATA_STREAM groups (subset of what ArduCopter puts in each).
 AP_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
     M.MAV_DATA_STREAM_EXTENDED_STATUS: (
@@ -318,7 +336,9 @@ class MockAutopilot:
             M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._msg_autopilot_version,
             M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self._msg_gps_global_origin,
         }
-        if not self.is_px4:
+        if self.is_px4:
+            self._generators[M.MAVLINK_MSG_ID_ESTIMATOR_STATUS] = self._msg_estimator_status
+        else:
             self._generators[M.MAVLINK_MSG_ID_EKF_STATUS_REPORT] = self._msg_ekf_status
         self._boot(0.0)
 
@@ -1304,7 +1324,8 @@ class MockAutopilot:
         alt_mm = int(round(g.alt_m * 1000))
         return self._mav.gps_raw_int_encode(
             t_us, fix, int(round(g.lat_deg * 1e7)), int(round(g.lon_deg * 1e7)), alt_mm, 70, 110,
-            _clamp_int(speed * 100, 0, 65534), cog, 10, alt_mm, 900, 1800, 400, 0, 0)
+            _clamp_int(speed * 100, 0, 65534), cog, 10, alt_mm, int(GPS_H_ACC_M * 1000),
+            int(GPS_V_ACC_M * 1000), 400, 0, 0)
 
     def _msg_altitude(self) -> Any:
         if not self._position_valid(self.t_s):
@@ -1340,6 +1361,32 @@ class MockAutopilot:
         else:
             flags = M.EKF_UNINITIALIZED
         return self._mav.ekf_status_report_encode(flags, 0.05, 0.05, 0.05, 0.05, 0.0, 0.0)
+
+    def _msg_estimator_status(self) -> Any:
+        """PX4's ESTIMATOR_STATUS: flags 0 (uninitialised) for the first half of the EKF delay,
+        then attitude and height only (constant position mode), then the absolute horizontal
+        position (POS_HORIZ_ABS, PRED_POS_HORIZ_ABS, ...) while the position is valid; with the
+        GPS lost, back to constant position mode with GPS_GLITCH. Accuracies: the GPS receiver's
+        (or --pos-noise if larger) while the flag for that axis is set, else
+        NO_POSITION_ACCURACY_M."""
+        since = self.t_s - self._boot_t
+        if self._gps_lost(self.t_s):
+            flags = _EST_ALIGNING | M.ESTIMATOR_GPS_GLITCH
+        elif self._position_valid(self.t_s):
+            flags = _EST_GOOD
+        elif since >= self.config.effective_ekf_delay_s / 2.0:
+            flags = _EST_ALIGNING
+        else:
+            flags = 0
+        noise = self.config.pos_noise_m
+        horiz = bool(flags & M.ESTIMATOR_POS_HORIZ_ABS)
+        h_acc = max(GPS_H_ACC_M, noise) if horiz else NO_POSITION_ACCURACY_M
+        v_acc = (max(GPS_V_ACC_M, noise) if flags & M.ESTIMATOR_POS_VERT_ABS
+                 else NO_POSITION_ACCURACY_M)
+        gps_ratio = 0.1 if horiz else 0.0  # innovation test ratios (< 1 passes); 0: not fused
+        return self._mav.estimator_status_encode(
+            int(since * 1e6), flags, gps_ratio, gps_ratio, 0.1 if flags else 0.0,
+            0.05 if flags else 0.0, 0.0, 0.0, h_acc, v_acc)
 
     def _msg_autopilot_version(self) -> Any:
         caps = (M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
