@@ -45,7 +45,8 @@ class ParamSpec:
 
 
 # PX4 v1.16 names; defaults are PX4's except where the mock's limits are set on purpose
-# (MPC_XY_VEL_MAX 5 m/s instead of 12, matching the mock's default speed limit).
+# (MPC_XY_VEL_MAX 5 m/s instead of 12, matching the mock's default speed limit). The companion
+# reads COM_OF_LOSS_T, COM_OBL_RC_ACT and COM_RCL_EXCEPT at start-up (PX4's defaults).
 PX4_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("COM_OF_LOSS_T", 1.0, REAL32, "offboard loss timeout (s)"),
     ParamSpec("COM_OBL_RC_ACT", 0, INT32,
@@ -70,11 +71,15 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("MAV_SYS_ID", 1, INT32, "system id (stored only)"),
 )
 
-# ArduCopter 4.x names and types; speeds in cm/s as in ArduPilot.
+# ArduCopter 4.x names and types; speeds in cm/s as in ArduPilot. The companion reads
+# GUID_TIMEOUT, FENCE_ENABLE, FENCE_ACTION and FENCE_RADIUS at start-up (ArduCopter's defaults).
 ARDUPILOT_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("GUID_TIMEOUT", 3.0, REAL32,
               "guided setpoint timeout (s): velocity/acceleration zeroed, last position held"),
     ParamSpec("FENCE_ENABLE", 0, INT8, "fence on/off (stored only)"),
+    ParamSpec("FENCE_ACTION", 1, INT8,
+              "fence breach action: 0 report only, 1 RTL or Land, 2 always Land, 3 SmartRTL or "
+              "RTL or Land, 4 Brake or Land, 5 SmartRTL or Land (stored only)"),
     ParamSpec("FENCE_RADIUS", 300.0, REAL32, "circular fence radius (m) (stored only)"),
     ParamSpec("FENCE_ALT_MAX", 100.0, REAL32, "fence ceiling (m) (stored only)"),
     ParamSpec("WPNAV_SPEED", 500.0, REAL32, "horizontal speed limit (cm/s), drives dynamics"),
