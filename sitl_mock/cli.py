@@ -51,26 +51,34 @@ def _mode_change(text: str) -> tuple[float, str]:
         raise argparse.ArgumentTypeError("--pilot-mode-change must be T:MODE") from None
 
 
-def _param(text: str) -> tuple[str, float]:
+def _param(text: str) -> tuple[str, str]:
+    """NAME=VALUE -> (NAME, VALUE); the value is checked with the name (_check_params)."""
     name, sep, value = text.partition("=")
-    try:
-        return name.strip().upper(), float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError("--param must be NAME=VALUE") from None
+    if not sep or not name.strip():
+        raise argparse.ArgumentTypeError("--param must be NAME=VALUE")
+    return name.strip().upper(), value.strip()
 
 
 class ParamArgError(ValueError):
     """A --param that names an unknown parameter or a value it cannot hold."""
 
 
-def _check_params(flavor: Flavor, params: list[tuple[str, float]]) -> None:
+def _check_params(flavor: Flavor, params: list[tuple[str, str]]) -> dict[str, float]:
     specs = {s.name: s for s in (PX4_PARAMS if flavor is Flavor.PX4 else ARDUPILOT_PARAMS)}
-    for name, value in params:
+    out: dict[str, float] = {}
+    for name, text in params:
         spec = specs.get(name)
-        why = (f"unknown {flavor.value} parameter" if spec is None
-               else value_error(spec, value))
+        if spec is None:
+            raise ParamArgError(f"--param {name}: unknown {flavor.value} parameter")
+        try:
+            value = float(text)
+        except ValueError:
+            raise ParamArgError(f"--param {name}: {text!r} is not a number") from None
+        why = value_error(spec, value)
         if why is not None:
             raise ParamArgError(f"--param {name}: {why}")
+        out[name] = value
+    return out
 
 
 _NEGATIVE_VALUE = re.compile(r"-[0-9.]")
@@ -168,7 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def config_from_args(args: argparse.Namespace) -> MockConfig:
     flavor = Flavor(args.flavor)
-    _check_params(flavor, args.param)
+    params = _check_params(flavor, args.param)
     lat, lon, alt = _floats(args.home, 3, "--home")
     home = GeoPoint(lat, lon, alt)
     start_n, start_e = _floats(args.start, 2, "--start")
@@ -214,7 +222,7 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
                       speedup=args.speedup, ekf_delay_s=args.ekf_delay,
                       max_speed_m_s=args.max_speed, max_accel_m_s2=args.max_accel,
                       wind_ned_m_s=(wn, we, wd), pos_noise_m=args.pos_noise,
-                      params=dict(args.param), beacon=beacon, faults=faults, signing=signing)
+                      params=params, beacon=beacon, faults=faults, signing=signing)
 
 
 def write_stats(path: Path, stats: MockStats) -> None:

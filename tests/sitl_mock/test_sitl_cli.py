@@ -109,9 +109,13 @@ def test_cli_rejects_bad_arguments(args: list[str]) -> None:
     ("px4", "COM_OBL_RC_ACT=3e9", "out of the INT32 range"),
     ("ardupilot", "DISARM_DELAY=300", "out of the INT8 range"),
     ("ardupilot", "COM_OF_LOSS_T=1", "unknown ardupilot parameter"),
+    ("px4", "COM_OBL_RC_ACT=abc", "'abc' is not a number"),
+    ("px4", "COM_OF_LOSS_T=", "'' is not a number"),
+    ("ardupilot", "FENCE_ENABLE=1,5", "'1,5' is not a number"),
 ])
 def test_cli_rejects_a_param_value_it_cannot_hold(flavor: str, param: str, reason: str) -> None:
-    """--param used to drop a NaN or out-of-range value silently and run with the default."""
+    """--param used to drop a NaN or out-of-range value silently and run with the default, and
+    to call a value that is not a number "not NAME=VALUE"."""
     out = subprocess.run([*CMD, "--flavor", flavor, "--connect", "udpin:127.0.0.1:0",
                           "--param", param, "--duration", "0.1"],
                          check=False, capture_output=True, text=True, timeout=30)
@@ -119,6 +123,21 @@ def test_cli_rejects_a_param_value_it_cannot_hold(flavor: str, param: str, reaso
     name = param.split("=", maxsplit=1)[0]
     assert out.stderr.startswith(f"sitl-mock: --param {name}: "), out.stderr
     assert reason in out.stderr
+
+
+@pytest.mark.parametrize("param", ["COM_OBL_RC_ACT", "=5", " =5"])
+def test_cli_param_without_name_or_equals_is_a_usage_error(param: str) -> None:
+    out = subprocess.run([*CMD, "--connect", "udpin:127.0.0.1:0", "--param", param,
+                          "--duration", "0.1"], check=False, capture_output=True, text=True,
+                         timeout=30)
+    assert out.returncode == 2, (out.stdout, out.stderr)
+    assert "--param must be NAME=VALUE" in out.stderr
+
+
+def test_cli_param_value_reaches_the_config() -> None:
+    parsed = build_parser().parse_args(["--connect", "udpin:127.0.0.1:0", "--param",
+                                        "com_obl_rc_act=5", "--param", "COM_OF_LOSS_T=-1.5"])
+    assert config_from_args(parsed).params == {"COM_OBL_RC_ACT": 5.0, "COM_OF_LOSS_T": -1.5}
 
 
 def test_config_params_out_of_range_raise() -> None:
