@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import socket
+from collections.abc import Iterator
 from typing import Any
 
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from sitl_mock import MockConfig, Simulation
+from sitl_mock import MockConfig, MockSitlThread, Simulation
 
 M = mavlink2
 
@@ -18,6 +21,23 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def mavutil_over_tcp(config: MockConfig, *, source_system: int = 255, source_component: int = 190,
+                     ready_sim_s: float = 1.0) -> Iterator[tuple[MockSitlThread, Any]]:
+    """The mock on a real TCP port and a mavutil client on it, as a ground station connects:
+    the first HEARTBEAT seen and ``ready_sim_s`` of simulated time gone (EKF ready, home set)."""
+    with MockSitlThread(config, "tcpin:127.0.0.1:0") as sitl:
+        conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sitl.local_address[1]}",
+                                          source_system=source_system, source_component=source_component,
+                                          dialect="ardupilotmega")
+        try:
+            assert conn.wait_heartbeat(timeout=5) is not None
+            sitl.wait_sim_time(ready_sim_s)
+            yield sitl, conn
+        finally:
+            conn.close()
 
 
 class Harness:

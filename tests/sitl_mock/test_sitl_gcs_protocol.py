@@ -7,8 +7,9 @@ from typing import Any
 
 import pytest
 from pymavlink import mavutil
+from sitl_support import mavutil_over_tcp
 
-from sitl_mock import Flavor, MockConfig, MockSitlThread
+from sitl_mock import Flavor, MockConfig
 
 pytestmark = pytest.mark.timeout(60)
 M = mavutil.mavlink
@@ -16,17 +17,8 @@ FENCE, RALLY = M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY
 
 
 def _link(flavor: Flavor) -> Iterator[Any]:
-    config = MockConfig(flavor=flavor, speedup=5.0, ekf_delay_s=0.5)
-    with MockSitlThread(config, "tcpin:127.0.0.1:0") as sitl:
-        conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sitl.local_address[1]}",
-                                          source_system=255, source_component=190,
-                                          dialect="ardupilotmega")
-        try:
-            assert conn.wait_heartbeat(timeout=5) is not None
-            sitl.wait_sim_time(1.0)  # EKF ready: home set
-            yield conn
-        finally:
-            conn.close()
+    with mavutil_over_tcp(MockConfig(flavor=flavor, speedup=5.0, ekf_delay_s=0.5)) as (_, conn):
+        yield conn
 
 
 @pytest.fixture

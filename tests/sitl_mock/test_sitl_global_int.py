@@ -6,10 +6,9 @@ import math
 import time
 
 import pytest
-from pymavlink import mavutil
-from sitl_support import POS_ONLY, Harness, M
+from sitl_support import POS_ONLY, Harness, M, mavutil_over_tcp
 
-from sitl_mock import Flavor, MockConfig, MockSitlThread
+from sitl_mock import Flavor, MockConfig
 from sitl_mock.geo import ned_to_geodetic
 
 pytestmark = pytest.mark.timeout(90)
@@ -24,48 +23,39 @@ def _latlon(n: float, e: float) -> tuple[int, int]:
 
 def test_ardupilot_guided_flies_to_a_relative_alt_global_target_over_tcp() -> None:
     config = MockConfig(flavor=Flavor.ARDUPILOT, speedup=10.0, ekf_delay_s=0.5, beacon=None)
-    with MockSitlThread(config, "tcpin:127.0.0.1:0") as sitl:
-        conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sitl.local_address[1]}",
-                                          source_system=1, source_component=191,
-                                          dialect="ardupilotmega")
-        try:
-            assert conn.wait_heartbeat(timeout=5) is not None
-            sitl.wait_sim_time(1.0)
+    with mavutil_over_tcp(config, source_system=1, source_component=191) as (sitl, conn):
+        def command(cmd: int, *p: float) -> int:
+            conn.mav.command_long_send(1, 1, cmd, 0, *(list(p) + [0.0] * (7 - len(p))))
+            ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5,
+                                  condition=f"COMMAND_ACK.command=={cmd}")
+            assert ack is not None
+            return int(ack.result)
 
-            def command(cmd: int, *p: float) -> int:
-                conn.mav.command_long_send(1, 1, cmd, 0, *(list(p) + [0.0] * (7 - len(p))))
-                ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5,
-                                      condition=f"COMMAND_ACK.command=={cmd}")
-                assert ack is not None
-                return int(ack.result)
-
-            assert command(M.MAV_CMD_DO_SET_MODE, 1, 4) == 0  # GUIDED
-            assert command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-            assert command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == 0
-            ap = sitl.sitl.autopilot
-            deadline = time.monotonic() + 20
-            while ap.state.pos_ned_m[2] > -9.7 and time.monotonic() < deadline:
-                time.sleep(0.05)
-            lat, lon = _latlon(20.0, 10.0)
-            deadline = time.monotonic() + 30
-            while time.monotonic() < deadline:
-                conn.mav.set_position_target_global_int_send(
-                    0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POS_ONLY, lat, lon, 12.0,
-                    0, 0, 0, 0, 0, 0, 0, 0)
-                p = ap.state.pos_ned_m
-                if math.hypot(p[0] - 20.0, p[1] - 10.0) < 0.2 and abs(p[2] + 12.0) < 0.2:
-                    break
-                time.sleep(0.05)
+        assert command(M.MAV_CMD_DO_SET_MODE, 1, 4) == 0  # GUIDED
+        assert command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        assert command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == 0
+        ap = sitl.sitl.autopilot
+        deadline = time.monotonic() + 20
+        while ap.state.pos_ned_m[2] > -9.7 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        lat, lon = _latlon(20.0, 10.0)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            conn.mav.set_position_target_global_int_send(
+                0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POS_ONLY, lat, lon, 12.0,
+                0, 0, 0, 0, 0, 0, 0, 0)
             p = ap.state.pos_ned_m
-            assert math.hypot(p[0] - 20.0, p[1] - 10.0) < 0.2 and p[2] == pytest.approx(-12.0,
-                                                                                      abs=0.2)
-            st = sitl.stats()
-            assert st.setpoints_received > 5 and st.setpoints_unsupported_frame == 0
-            assert st.commanded_position_bbox is not None
-            assert st.commanded_position_bbox.max_ned_m == pytest.approx((20.0, 10.0, -12.0),
-                                                                         abs=0.02)
-        finally:
-            conn.close()
+            if math.hypot(p[0] - 20.0, p[1] - 10.0) < 0.2 and abs(p[2] + 12.0) < 0.2:
+                break
+            time.sleep(0.05)
+        p = ap.state.pos_ned_m
+        assert math.hypot(p[0] - 20.0, p[1] - 10.0) < 0.2 and p[2] == pytest.approx(-12.0,
+                                                                                  abs=0.2)
+        st = sitl.stats()
+        assert st.setpoints_received > 5 and st.setpoints_unsupported_frame == 0
+        assert st.commanded_position_bbox is not None
+        assert st.commanded_position_bbox.max_ned_m == pytest.approx((20.0, 10.0, -12.0),
+                                                                     abs=0.02)
 
 
 def _px4_offboard(h: Harness, each: object) -> None:
