@@ -6,18 +6,17 @@ distance (a ValueError traceback from measurement.py once running), DISTANCE_SEN
 with an RSS model (every measurement the wrong kind), DISTANCE_SENSOR from any component (the
 autopilot's downward lidar taken as beacon ranges) and a search altitude above the max range
 (every reading rejected). Each must now be one ``companion: config error: <key.path>: <reason>``
-line from ``companion run`` / ``companion sim``, before anything starts.
+line from ``companion run`` / ``companion sim``, before anything starts (those command-line
+cases run in test_reliability_config.py, from the REFUSED table here).
 """
 
 from __future__ import annotations
 
-import socket
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from companion import cli
 from companion.config import config_from_dict, load_config
 from companion.errors import ConfigError
 
@@ -72,42 +71,6 @@ def test_loader_refuses_with_key_and_reason(config: dict[str, Any], key: str, re
 @pytest.mark.parametrize("config", [pytest.param(c[1], id=c[0]) for c in ACCEPTED])
 def test_the_working_neighbours_are_accepted(config: dict[str, Any]) -> None:
     config_from_dict(config)
-
-
-def _yaml(value: Any, indent: str = "") -> str:
-    lines = []
-    for k, v in value.items():
-        if isinstance(v, dict):
-            lines.append(f"{indent}{k}:\n{_yaml(v, indent + '  ')}")
-        else:
-            lines.append(f"{indent}{k}: {'null' if v is None else v}\n")
-    return "".join(lines)
-
-
-@pytest.mark.parametrize("command", ["run", "sim"])
-@pytest.mark.parametrize(("config", "key", "reason"), [pytest.param(*c[1:], id=c[0]) for c in REFUSED])
-def test_command_line_prints_one_line_and_starts_nothing(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
-    command: str, config: dict[str, Any], key: str, reason: str,
-) -> None:
-    monkeypatch.chdir(tmp_path)
-    log_dir = tmp_path / "mission_logs"
-    path = tmp_path / "bad.yaml"
-    mission = {"mission": {"log_dir": str(log_dir)}}
-    path.write_text(_yaml({**config, **mission}), encoding="utf-8")
-
-    def no_sockets(*args: object, **kwargs: object) -> None:
-        raise AssertionError("a socket was opened")
-
-    monkeypatch.setattr(socket, "socket", no_sockets)
-    rc = cli.main([command, "--config", str(path)])
-    err = capsys.readouterr().err
-    assert rc != 0
-    lines = err.splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith(f"companion: config error: {key}: "), lines[0]
-    assert reason in lines[0]
-    assert not log_dir.exists() and not (tmp_path / "logs").exists()
 
 
 @pytest.mark.parametrize("path", sorted((REPO / "configs").glob("*.yaml")), ids=lambda p: p.name)

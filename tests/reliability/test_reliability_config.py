@@ -11,6 +11,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
+from test_link_review_config import REFUSED
 
 from companion import cli
 
@@ -44,6 +46,10 @@ CASES: list[Any] = [
     ("missing-file", None, "", "cannot read config file"),
     ("non-utf8", b"beacon:\n  range_name: \xff\xfe\n", "", "not UTF-8"),
 ]
+
+
+# the configurations that load but cannot work (test_link_review_config.py), as files
+CASES += [(name, yaml.safe_dump(config), key, reason) for name, config, key, reason in REFUSED]
 
 
 class NoSockets:
