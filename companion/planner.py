@@ -189,7 +189,7 @@ class Planner:
         sig2 = ca.SX.sym("sig2")  # sigma_est^2 + r_t^2
         dens = ca.SX.sym("dens", 2, self.max_order)
         alt = ca.SX.sym("alt")
-        fsc = ca.SX.sym("fsc")  # FIM gain / sigma^2 of the measurement model (per replan)
+        inv_var = ca.SX.sym("inv_var")  # 1 / sigma^2 of the measurements (m^-2 or dB^-2; per replan)
         w = ca.SX.sym("w", 7)
         pair = ca.SX.sym("pair", 2, 2)  # the two hypotheses to tell apart (rows)
         obs = ca.SX.sym("obs", max(self.n_obs, 1), 3)  # north, east, keep-out radius
@@ -227,8 +227,8 @@ class Planner:
         pts = ca.mtimes(samp, cp)  # (K, 2)
         h = self.cfg.measurement
         unit = fim.FimModel(kind=h.kind, sigma=1.0, path_loss_exponent=h.rss.path_loss_exponent)
-        self._fim_gain = unit.gain
-        ixx, ixy, iyy = (fsc * v for v in fim.fim_entries(pts, phat, alt, unit))
+        # the unit model's entries carry the Jacobian gain already (RSS: (10 n / ln 10)^2)
+        ixx, ixy, iyy = (inv_var * v for v in fim.fim_entries(pts, phat, alt, unit))
         n_meas = h.rate_hz * T / K  # measurements represented by each sample
         if self.faithful:
             fim_det = ixx * iyy - ixy * ixy
@@ -251,7 +251,7 @@ class Planner:
             # expected chi^2 between the two mirror hypotheses from the planned measurements
             g_best = _predicted(pts, pair[0, :], alt, h.kind, h.rss.path_loss_exponent)
             g_alt = _predicted(pts, pair[1, :], alt, h.kind, h.rss.path_loss_exponent)
-            disc = n_meas * fsc / unit.gain * ca.sumsqr(g_best - g_alt)
+            disc = n_meas * inv_var * ca.sumsqr(g_best - g_alt)
             cost_terms = {
                 "time": w[0] * T / T_REF_S,
                 "accel": w[1] * accel_int / (self.a_max**2 * T_REF_S),
@@ -267,7 +267,7 @@ class Planner:
 
         x = ca.vertcat(T, ca.reshape(free, -1, 1))
         p = ca.vertcat(ca.reshape(p0, -1, 1), ca.reshape(v0, -1, 1), phat, info, sig2,
-                       ca.reshape(dens, -1, 1), alt, fsc, w, ca.reshape(pair, -1, 1),
+                       ca.reshape(dens, -1, 1), alt, inv_var, w, ca.reshape(pair, -1, 1),
                        ca.reshape(obs, -1, 1))
         self._n_p = p.shape[0]
         sc = cfg.planner.solver
@@ -313,7 +313,7 @@ class Planner:
             np.asarray(req.position_ne_m, float), v0, np.asarray(req.estimate_ne_m, float),
             [info[0, 0], info[0, 1], info[1, 1]], [req.sigma_est_m**2 + r_t**2],
             np.asarray(req.density_params, float).reshape(-1, order="F"), [req.altitude_m],
-            [self._fim_gain / self._measurement_sigma(req) ** 2],
+            [1.0 / self._measurement_sigma(req) ** 2],
             self._request_weights(req), self._pair(req).reshape(-1, order="F"),
             self._obs.reshape(-1, order="F"),
         ])
