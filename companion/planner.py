@@ -28,6 +28,7 @@ dwarfs the others whatever the units and the mission phase:
       + w5 ||p(t_f) - p_hat||^2 / (2 (sigma_hat^2 + r_t^2))      (terminal pull to the estimate)
       - w4 log(1 + D / 9) / 2     (only while the estimate is ambiguous)
       + w4 L / (1 + exp(D / 2))   (only on the first leg, D about the leg's mirror pair)
+      + w4 w1 t_go / T_ref        (only once the fix is within reach, see below)
 with T_ref = :data:`T_REF_S`, sigma_goal = ``termination.max_sigma_m`` and I_plan the FIM of
 the planned points, each standing for rate * T / K measurements. The information term is the
 A-optimal criterion on the *posterior* (I_prior = inverse of the estimator's covariance): while
@@ -39,9 +40,16 @@ does not need
 samples always add information). The terminal pull is needed because the Bernstein density's
 resolution is the domain width over its order (about 2 m with the paper's settings), coarser
 than r_t. The softplus term (slope c = :data:`VARIANCE_EXCESS_WEIGHT`) keeps a price on
-variance above the goal, so a vehicle that reached its estimate before the estimate was
-certain enough flies the small loop that makes it so instead of hovering where a range
-measurement carries no horizontal information. While the estimator reports a mirror ambiguity,
+variance above the goal, but a bounded one: it cannot make a vehicle that reached its estimate
+too early leave it (with sigma >= 1 m and max_sigma 0.27 m the vehicle hovered over the target
+until t_max, where a range carries no horizontal information). The time-to-go term t_go does:
+it is the flight, in seconds, that the *termination rule* (major axis of the covariance, not the
+trace) still needs after the plan, the missing information in the weakest direction at half the
+rate of a loop of radius = altitude about the estimate (:meth:`Planner._time_to_go`). A hover
+leaves t_go as it is and pays its own 5 s; a loop pays its time and buys t_go down faster than
+its time. Only the next :data:`TOGO_HORIZON_S` seconds' worth is priced, and only while the
+estimate's major axis is below :data:`TOGO_SIGMA_RATIO` max_sigma (not while searching).
+While the estimator reports a mirror ambiguity,
 D is the expected chi^2 between the two candidates' predicted measurements along the plan: the
 FIM about one candidate cannot see that a path along the line of symmetry tells them apart
 no better than standing still. On the first leg (only a range circle is known, see
@@ -84,6 +92,19 @@ term alone flattens there, and a vehicle parked over its estimate (where a range
 carries no horizontal information) would never leave it to earn the missing information."""
 
 
+TOGO_GOAL_FRACTION = 0.9
+"""The time-to-go term aims at a major 1-sigma axis of this fraction of max_sigma (a margin for
+the planner's linearised posterior; the termination rule itself is unchanged)."""
+TOGO_SIGMA_RATIO = 10.0
+"""The time-to-go term is on once the estimate's major 1-sigma axis is below this many max_sigma."""
+TOGO_HORIZON_S = 30.0
+"""At most this many seconds (at the reference rate) of missing information are priced per plan:
+pricing a far goal linearly rewards every second of flight and the optimum runs to the longest
+horizon (Ipopt stops at its iteration limit)."""
+TOGO_RATE_FRACTION = 0.5
+"""The reference rate is this fraction of a loop's: information now is worth twice as much as
+the same amount later, so a loop beats hover-then-loop by a clear margin, not by one period."""
+
 DISCRIMINATION_CHI2 = 9.0
 """Scale of the mirror-discrimination term: the estimator calls a fix ambiguous while the two
 candidates' costs differ by less than this chi^2 (its ``ambiguity_chi2``)."""
@@ -109,6 +130,20 @@ def _predicted(points: Any, target: Any, alt: Any, kind: str, n: float) -> Any:
     dy = points[:, 1] - target[1]
     r = ca.sqrt(dx * dx + dy * dy + alt * alt)
     return r if kind == "range" else -10.0 * n * ca.log10(r)
+
+
+def _lam_min(a: Any, b: Any, c: Any) -> Any:
+    """Smooth lower bound on the smallest eigenvalue of the information [[a, b], [b, c]] (symbolic).
+
+    (l1^-4 + l2^-4)^(-1/4) = tr(C^4)^(-1/4), C the inverse: the smallest eigenvalue where the two
+    differ, 2^(-1/4) = 0.84 of it where they are equal. The exact eigenvalue has a kink there,
+    and maximising it drives a plan to exactly that kink (Ipopt then fails to converge).
+    """
+    det2 = (a * c - b * b) ** 2 + 1e-30
+    s11 = (c * c + b * b) / det2
+    s12 = b * (a + c) / det2
+    s22 = (a * a + b * b) / det2
+    return (s11 * s11 + 2.0 * s12 * s12 + s22 * s22) ** -0.25
 
 
 def _softplus(x: Any, k: float) -> Any:
@@ -169,6 +204,7 @@ class Planner:
         self.a_max = cfg.vehicle.max_accel_m_s2
         self.n_obs = len(area.obstacles)
         self.var_goal = (GOAL_FRACTION * cfg.termination.max_sigma_m) ** 2
+        self.var_go = (TOGO_GOAL_FRACTION * cfg.termination.max_sigma_m) ** 2
         # A CasADi solver is not safe to call from two threads at once (it aborts the process):
         # the mission's final move and a replan still running in the executor both call plan().
         self._lock = threading.Lock()
@@ -190,7 +226,7 @@ class Planner:
         dens = ca.SX.sym("dens", 2, self.max_order)
         alt = ca.SX.sym("alt")
         inv_var = ca.SX.sym("inv_var")  # 1 / sigma^2 of the measurements (m^-2 or dB^-2; per replan)
-        w = ca.SX.sym("w", 7)
+        w = ca.SX.sym("w", 8)
         pair = ca.SX.sym("pair", 2, 2)  # the two hypotheses to tell apart (rows)
         obs = ca.SX.sym("obs", max(self.n_obs, 1), 3)  # north, east, keep-out radius
 
@@ -262,6 +298,8 @@ class Planner:
                 "discriminate": -w[5] * 0.5 * ca.log(1.0 + disc / DISCRIMINATION_CHI2),
                 # first leg: the expected cost of telling the wrong one of the pair
                 "misidentify": w[6] / (1.0 + ca.exp(ca.fmin(disc / 2.0, 50.0))),
+                # the flight the termination rule still needs after this plan, as time
+                "to_go": w[7] * self._time_to_go(info, jxx, jxy, jyy, inv_var, alt, unit.gain) / T_REF_S,
             }
         f = sum(cost_terms.values())
 
@@ -297,12 +335,36 @@ class Planner:
         wc = cfg.planner.faithful_weights if self.faithful else cfg.planner.weights
         fim_w = wc.fim if cfg.planner.fim else 0.0
         estimate_w = 0.0 if self.faithful else 1.0
-        self._weights = np.array([wc.time, wc.accel, wc.density, fim_w, estimate_w, 0.0, 0.0], dtype=float)
-        self._explore_weights = np.array([wc.time, wc.accel, 0.0, 0.0, 1.0, 0.0, 0.0], dtype=float)
+        self._weights = np.array([wc.time, wc.accel, wc.density, fim_w, estimate_w, 0.0, 0.0, 0.0],
+                                 dtype=float)
+        self._explore_weights = np.array([wc.time, wc.accel, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], dtype=float)
+        self._to_go_w = 0.0 if self.faithful else fim_w * wc.time
         self._discriminate_w = 0.0 if self.faithful or not cfg.planner.fim else wc.fim
         obs_arr = np.array([[o.north_m, o.east_m, o.radius_m + area.safe_distance_m]
                             for o in area.obstacles] or [[1e6, 1e6, 0.0]], dtype=float)
         self._obs = obs_arr
+
+    def _time_to_go(self, info: Any, jxx: Any, jxy: Any, jyy: Any, inv_var: Any, alt: Any,
+                    gain: float) -> Any:
+        """Seconds of flight the termination rule still needs after the plan (symbolic).
+
+        The rule asks for the major axis of the estimate's covariance at most max_sigma, i.e.
+        the smallest eigenvalue of the posterior information J at least 1 / max_sigma^2 (here
+        1 / sigma_go^2, sigma_go = :data:`TOGO_GOAL_FRACTION` max_sigma). The missing
+        information, gathered at the rate of a loop of radius rho = altitude about the
+        estimate, takes this long: per measurement, a direction gets on average half of
+        rho^2 / r^2 (range: 1/4) or gain rho^2 / r^4 (RSS: gain / (8 h^2)), over sigma^2.
+        Only the next :data:`TOGO_HORIZON_S` seconds' worth is priced (the goal of this plan
+        is the prior's smallest eigenvalue plus that much): with the whole deficit priced
+        linearly a far goal rewards every second of flight, and the optimum runs off to the
+        longest horizon (Ipopt then stops at its iteration limit).
+        """
+        per_meas = 0.25 if self.cfg.measurement.kind == "range" else gain / (8.0 * (alt * alt + 1.0))
+        rate = TOGO_RATE_FRACTION * self.cfg.measurement.rate_hz * inv_var * per_meas
+        lam_prior = _lam_min(info[0], info[1], info[2])
+        target = ca.fmin(1.0 / self.var_go, lam_prior + TOGO_HORIZON_S * rate)
+        gap_s = (target - _lam_min(jxx, jxy, jyy)) / rate  # at most TOGO_HORIZON_S
+        return _softplus(gap_s, 2.0)  # ~ max(0, gap): nothing once the goal is met
 
     # ------------------------------------------------------------------ solve
 
@@ -324,7 +386,16 @@ class Planner:
             w[6] = self._discriminate_w * MISIDENTIFY_COST
         elif not req.explore and req.alternative_ne is not None:
             w[5] = self._discriminate_w
+        if not req.explore and self._fix_within_reach(req):
+            w[7] = self._to_go_w
         return w
+
+    def _fix_within_reach(self, req: PlanRequest) -> bool:
+        """The estimate's major 1-sigma axis is below TOGO_SIGMA_RATIO max_sigma (not searching)."""
+        info = np.asarray(req.information, dtype=float)
+        lam_min = float(np.linalg.eigvalsh(0.5 * (info + info.T))[0])
+        limit = TOGO_SIGMA_RATIO * self.cfg.termination.max_sigma_m
+        return lam_min > 0 and 1.0 / lam_min < limit * limit
 
     @staticmethod
     def _pair(req: PlanRequest) -> np.ndarray:
@@ -374,6 +445,11 @@ class Planner:
             T0 = float(np.clip(rest.duration_s, pc.min_horizon_s, pc.max_horizon_s))
             free = rest.control_points[2:]
             return np.concatenate([[T0], free[:, 0], free[:, 1]]), "warm"
+        if not self.faithful and not req.explore and float(np.hypot(*v0)) < 0.25 * self.v_max \
+                and self._short_of_goal(p0, req):
+            # no previous plan left (a hover of exactly one replan period ends now): the line
+            # guess would start a hover again, so the loop is offered here too
+            return self._loop_guess(p0, v0, req), "loop"
         return self._line_guess(p0, v0, req), "cold"
 
     def _parked(self, rest: Trajectory, req: PlanRequest) -> bool:
@@ -386,7 +462,12 @@ class Planner:
         """
         if self.v_max * 0.25 < float(np.max(np.linalg.norm(rest.control_points - rest.start, axis=1))):
             return False
-        near = float(np.hypot(*(rest.start - np.asarray(req.estimate_ne_m)))) < self.cfg.termination.radius_m
+        return self._short_of_goal(rest.start, req)
+
+    def _short_of_goal(self, position: FloatArray, req: PlanRequest) -> bool:
+        """Within r_t of the estimate, and its variance still above the planner's goal."""
+        offset = np.asarray(position, dtype=float) - np.asarray(req.estimate_ne_m, dtype=float)
+        near = float(np.hypot(*offset)) < self.cfg.termination.radius_m
         info = np.asarray(req.information, dtype=float)
         det = float(np.linalg.det(info))
         var = float(np.trace(info)) / det if det > 0 else math.inf
