@@ -966,8 +966,15 @@ class Mission:
         assert self._link is not None
         if ap.flavour is Flavour.ARDUPILOT:
             self._streaming = False
-        acks = self._link.subscribe(CommandAck, maxsize=8,  # before the command goes out
-                                    predicate=lambda a: result_name(a.result) == "MAV_RESULT_ACCEPTED")
+        link = self._link
+
+        def mode_accepted(a: CommandAck) -> bool:  # the autopilot's, for the mode command: a router
+            # also forwards the ACKs of a ground station's commands, and stopping on one of those
+            # would leave PX4 without a stream, in OFFBOARD, before the mode change
+            return (a.command in _MODE_COMMANDS and (a.system, a.component) == link.autopilot_id
+                    and result_name(a.result) == "MAV_RESULT_ACCEPTED")
+
+        acks = link.subscribe(CommandAck, maxsize=8, predicate=mode_accepted)  # before the command goes out
         watcher = asyncio.create_task(self._stop_streaming_on(acks))
         try:
             async with asyncio.timeout(self.cfg.mission.action_timeout_s):
@@ -1034,6 +1041,9 @@ class Mission:
                             "sent_frames": st.sent_frames,
                             "signing": None if signing is None else dataclasses.asdict(signing)},
             stopped_by=self.stop_request)
+
+
+_MODE_COMMANDS = (176, 11)  # MAV_CMD_DO_SET_MODE; ArduPilot acks a SET_MODE message (#11) as command 11
 
 
 def _uncancel() -> None:

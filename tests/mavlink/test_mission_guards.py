@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import functools
 import time
 from collections.abc import Callable, Coroutine
@@ -253,3 +254,32 @@ async def test_px4_frame_origin_from_home_position(tmp_path: Path) -> None:
     _, got = await _origin_seen(tmp_path, mavlink.MAV_AUTOPILOT_PX4, "px4", [home])
     assert got is not None
     assert got[:2] == pytest.approx(ORIGIN[:2], abs=1e-6) and got[2] == pytest.approx(ORIGIN[2], abs=0.01)
+
+
+@_in_loop
+async def test_the_final_action_streams_until_the_autopilot_accepts_the_mode(tmp_path: Path) -> None:
+    """PX4 leaves OFFBOARD on a gap: the stream stops on the autopilot's ACK of the mode command,
+    not on any accepted COMMAND_ACK a router forwards (a ground station's, another command's)."""
+    m = _mission(tmp_path, **{"mission.action_timeout_s": 3.0})
+    fake = FakeAutopilot(armed=True, custom_mode=PX4_OFFBOARD,
+                         replies={mavlink.MAV_CMD_DO_SET_MODE: [None] * 20})  # answers when told to
+    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    async with connected(fake) as link:
+        m._link = link
+        ap = autopilot_for(link, "px4", command_timeout_s=0.2)
+        m._ap = ap
+        m._streaming = True
+        final = asyncio.create_task(m._finish(ap, "hover"))
+        try:
+            await fake.wait_received("COMMAND_LONG")
+            _send_as(fake, gcs, gcs.command_ack_encode(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 1, 191))
+            fake.send(fake.mav.command_ack_encode(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 0, 0, 1, 191))
+            await asyncio.sleep(0.3)
+            assert m._streaming and not final.done()
+            fake.send(fake.mav.command_ack_encode(mavlink.MAV_CMD_DO_SET_MODE, 0, 0, 0, 1, 191))
+            await _until(lambda: not m._streaming, 1.0)
+            assert not final.done()  # stopped by the ACK, not by the end of the action
+        finally:
+            final.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await final
