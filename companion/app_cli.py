@@ -197,7 +197,9 @@ def mock_process(flavor: str, port: int, target: tuple[float, float], seed: int,
            f"--target={target[0]},{target[1]}", "--seed", str(seed), "--sigma", str(sigma),
            "--stats-json", str(stats_path), "--log-level", "warning", *(extra or [])]
     with open(stats_path.with_name("mock_stderr.log"), "wb") as err:
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
+        # a session of its own: a Ctrl-C at the terminal goes to the companion, which stops the
+        # vehicle and then the mock; the mock must not die under it meanwhile
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
         try:
             yield proc
         finally:
@@ -235,7 +237,7 @@ def run_demo_mission(cfg: Config, *, flavor: str, target: tuple[float, float], s
     mission = Mission(cfg, log_dir=mission_dir(out / "logs"), on_status=status, planner=planner)
     with mock_process(flavor, port, target, seed, sigma, stats_path, mock_extra) as proc:
         res = run_mission(mission)
-        if proc.poll() is not None:  # it was to run until stopped: it failed on its own
+        if proc.poll() is not None and mission.stop_request is None:  # it failed on its own
             log_path = stats_path.with_name("mock_stderr.log")
             tail = log_path.read_text(encoding="utf-8", errors="replace").strip().splitlines()[-3:]
             raise CompanionError(f"the mock autopilot exited with status {proc.returncode}: "

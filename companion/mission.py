@@ -189,6 +189,8 @@ class Mission:
         self._lost_reason = "the pilot took the vehicle"  # why OVERRIDDEN: the pilot, or a disarm
         self._lost_disarmed = False
         self.stop_request: str | None = None  # why the mission is being stopped, if it is
+        self._owed_action: str | None = None  # a final action a stop interrupted
+        self._ended = False  # the mission ran to its end (the link may still be closing)
 
     # ------------------------------------------------------------------ time and logging
 
@@ -201,7 +203,7 @@ class Mission:
 
     def _statustext(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:
         if self._link is not None:
-            with contextlib.suppress(OSError, CompanionError):
+            with contextlib.suppress(OSError, CompanionError, RuntimeError):  # RuntimeError: closed
                 self._link.statustext(severity, f"BCN: {text}")
 
     def _on_transition(self, tr: Transition) -> None:
@@ -245,12 +247,16 @@ class Mission:
                 self._link = link
                 try:
                     await self._run_tasks(link)
+                    self._ended = True
                 except asyncio.CancelledError:
                     _uncancel()
                     await self._stop_on_request(link)
-        except asyncio.CancelledError:  # before the link was open, or a second stop request
+                finally:
+                    self._link = None  # closing: nothing may send on it any more
+        except asyncio.CancelledError:  # before the link was open, a second stop, or while closing
             _uncancel()
-            self._stopped()
+            if not self._ended:
+                self._stopped()
         except (OSError, CompanionError) as exc:
             self._reason = self._reason or f"{type(exc).__name__}: {exc}"
             log.error("mission stopped: %s", self._reason)
@@ -289,7 +295,7 @@ class Mission:
     def request_stop(self, why: str) -> None:
         """Record why the mission is being stopped (``SIGTERM``, ``SIGINT``); the caller then
         cancels :meth:`run`, which hands the vehicle back to a hover and returns its result."""
-        if self.stop_request is None:
+        if self.stop_request is None and not self._ended:  # a stop after the end changes nothing
             self.stop_request = why
 
     def _stopped(self) -> None:
@@ -302,20 +308,26 @@ class Mission:
     async def _stop_on_request(self, link: Link) -> None:
         """Stopped while it may be commanding (the service stopped, Ctrl-C): leave the vehicle
         hovering in the autopilot's own hold mode, never to its offboard-loss failsafe (PX4's
-        default COM_OBL_RC_ACT descends without holding position). Streams the brake to a hover
-        until the autopilot accepts the mode, as a final action does; sends nothing if the pilot
-        has the vehicle or the companion was not commanding it."""
+        default COM_OBL_RC_ACT descends without holding position), or carry out the final action
+        (land, RTL) the stop interrupted. Streams the brake to a hover until the autopilot accepts
+        the mode, as a final action does; sends nothing if the pilot has the vehicle or the
+        companion was not commanding it."""
         ap = self._ap
-        commanding = self._streaming and self.sup.state in (State.ENGAGING, State.SEARCH, State.HOLD,
-                                                             State.LOCALIZED)
-        if commanding and ap is not None and link.state is LinkState.UP and self._pilot_has_it(ap) is None:
-            why = self.stop_request or "cancelled"
-            log.warning("stopping (%s): handing the vehicle to %s", why, "a hover in its own hold mode")
-            self._statustext(f"stopping ({why}): hold", MAV_SEVERITY_WARNING)
-            self._hold_commanded()
+        owed, self._owed_action = self._owed_action, None
+        commanding = owed is not None or (
+            self._streaming and self.sup.state in (State.ENGAGING, State.SEARCH, State.HOLD, State.LOCALIZED))
+        if commanding and ap is not None and link.state is LinkState.UP:
             streamer = asyncio.create_task(self._streamer(link), name="final streamer")
             try:
-                await self._finish(ap, "hover")
+                if self.sup.state is State.ENGAGING:  # our mode may be accepted, not yet in a HEARTBEAT
+                    await self._wait_for(lambda: self._pilot_has_it(ap) is None, ENGAGE_HEARTBEAT_WAIT_S)
+                if self._pilot_has_it(ap) is None:
+                    why, action = self.stop_request or "cancelled", owed or "hover"
+                    log.warning("stopping (%s): handing the vehicle back (%s)", why, action)
+                    self._statustext(f"stopping ({why}): {action}", MAV_SEVERITY_WARNING)
+                    self._hold_commanded()
+                    self._streaming = True
+                    await self._finish(ap, action)
             finally:
                 streamer.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
@@ -711,6 +723,7 @@ class Mission:
         mc = self.cfg.mission
         deadline = self.now() + mc.handover_timeout_s
         warned = False
+        last_outside: str | None = None
         while self.now() < deadline:
             if self._link_lost():
                 return
@@ -718,6 +731,7 @@ class Mission:
             if hb is not None and hb.armed and self._airborne():
                 outside = self._outside_area()
                 if outside is not None:  # a hold there would be a setpoint step to the area's edge
+                    self._streaming, self._traj, last_outside = False, None, outside  # rebuilt inside
                     if not warned:
                         warned = True
                         log.warning("no handover: %s", outside)
@@ -733,7 +747,7 @@ class Mission:
                     self._fire(Event.HANDED_OVER, ap.mode_name(hb) or "")
                     return
             await asyncio.sleep(0.1)
-        self._reason = "no handover from the pilot"
+        self._reason = "no handover from the pilot" + (f" ({last_outside})" if last_outside else "")
         self._fire(Event.ABORT, "no handover")
 
     async def _do_takeoff(self, ap: Autopilot) -> None:
@@ -778,7 +792,7 @@ class Mission:
     async def _do_engage(self, ap: Autopilot) -> None:
         outside = self._outside_area()
         if outside is not None:
-            self._streaming = False
+            self._streaming, self._traj = False, None
             self._reason = f"not engaged: {outside}"
             self._fire(Event.ENGAGE_FAILED, "outside the area")
             return
@@ -971,7 +985,9 @@ class Mission:
         def mode_accepted(a: CommandAck) -> bool:  # the autopilot's, for the mode command: a router
             # also forwards the ACKs of a ground station's commands, and stopping on one of those
             # would leave PX4 without a stream, in OFFBOARD, before the mode change
+            ep = link.endpoint
             return (a.command in _MODE_COMMANDS and (a.system, a.component) == link.autopilot_id
+                    and a.target_system in (0, ep.system_id) and a.target_component in (0, ep.component_id)
                     and result_name(a.result) == "MAV_RESULT_ACCEPTED")
 
         acks = link.subscribe(CommandAck, maxsize=8, predicate=mode_accepted)  # before the command goes out
@@ -987,10 +1003,14 @@ class Mission:
         except (CommandRejected, CommandTimeout, VehicleError, TimeoutError) as exc:
             log.warning("final action %s failed: %s", action, exc)
             self._event("warning", text=f"final action {action} failed: {exc}")
+        except asyncio.CancelledError:  # stopped before the autopilot took it: the stop hands it back
+            self._owed_action = action
+            raise
         finally:
             watcher.cancel()
             acks.close()
-            self._streaming = False
+            if self._owed_action is None:
+                self._streaming = False
 
     async def _stop_streaming_on(self, acks: Subscription[CommandAck]) -> None:
         await acks.get()
@@ -1043,6 +1063,10 @@ class Mission:
             stopped_by=self.stop_request)
 
 
+ENGAGE_HEARTBEAT_WAIT_S = 1.5
+"""Stopped while engaging: how long to wait for a HEARTBEAT in our mode (the mode command may
+have been accepted with the 1 Hz HEARTBEAT not showing it yet), streaming meanwhile; if none
+comes the vehicle is not ours and nothing is sent."""
 _MODE_COMMANDS = (176, 11)  # MAV_CMD_DO_SET_MODE; ArduPilot acks a SET_MODE message (#11) as command 11
 
 

@@ -64,12 +64,16 @@ def test_a_stop_signal_leaves_the_vehicle_holding_and_writes_the_report(
            "--seed", "2", "--out", str(out)]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     with open(tmp_path / "stdout.log", "wb") as so, open(tmp_path / "stderr.log", "wb") as se:
-        proc = subprocess.Popen(cmd, stdout=so, stderr=se, env=env)
+        # a session of its own, as a terminal job: Ctrl-C goes to the whole process group
+        proc = subprocess.Popen(cmd, stdout=so, stderr=se, env=env, start_new_session=True)
         try:
             _wait_search(proc, out, timeout_s=60.0)
             time.sleep(SEARCH_FOR_S)
             t_signal = time.time()
-            proc.send_signal(sig)
+            if sig is signal.SIGINT:
+                os.killpg(proc.pid, sig)  # what the terminal does
+            else:
+                proc.send_signal(sig)  # what systemd's stop does (the mock is in its own session)
             code = proc.wait(timeout=30.0)
         finally:
             if proc.poll() is None:

@@ -187,6 +187,9 @@ def _outside(m: Mission) -> None:
 async def _hand_over_outside(m: Mission, link: Link, state: State) -> None:
     ap = autopilot_for(link, "px4", command_timeout_s=0.3)
     m._ap = ap
+    m.track.add(TrackPoint(m.now() - 1.0, 0.0, 0.0, -10.0))  # inside a second ago, holding there
+    m._hold_here()
+    m._streaming = True
     _outside(m)
     m.sup.state = state
     async with asyncio.timeout(WAIT_S):
@@ -205,7 +208,7 @@ async def test_no_handover_and_no_engagement_outside_the_area(tmp_path: Path, st
         m._link = link
         await _hand_over_outside(m, link, state)
     assert m.sup.state is State.DONE
-    assert not m._streaming and m._traj is None  # no setpoint towards the area's edge
+    assert not m._streaming and m._traj is None  # no setpoint towards the area's edge, nor the old hold
     assert "outside the search area" in m._reason or state is State.WAIT_HANDOVER
     assert not any(msg.get_type() == "COMMAND_LONG" for msg in fake.received)
 
@@ -274,6 +277,8 @@ async def test_the_final_action_streams_until_the_autopilot_accepts_the_mode(tmp
             await fake.wait_received("COMMAND_LONG")
             _send_as(fake, gcs, gcs.command_ack_encode(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 1, 191))
             fake.send(fake.mav.command_ack_encode(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 0, 0, 1, 191))
+            # the autopilot accepting a ground station's mode command, addressed to it
+            fake.send(fake.mav.command_ack_encode(mavlink.MAV_CMD_DO_SET_MODE, 0, 0, 0, 255, 190))
             await asyncio.sleep(0.3)
             assert m._streaming and not final.done()
             fake.send(fake.mav.command_ack_encode(mavlink.MAV_CMD_DO_SET_MODE, 0, 0, 0, 1, 191))
