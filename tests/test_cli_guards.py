@@ -56,6 +56,6 @@ def test_a_mission_without_estimates_plots_without_warnings(tmp_path: Path) -> N
     res = asyncio.run(Mission(cfg, log_dir=tmp_path / "m").run())
     assert res.estimates == []
     with warnings.catch_warnings():
-        warnings.simplefilter("error")
+        warnings.simplefilter("error", UserWarning)  # matplotlib's "No artists with labels"
         plot_mission(res, cfg, tmp_path / "mission.png")
     assert (tmp_path / "mission.png").stat().st_size > 0

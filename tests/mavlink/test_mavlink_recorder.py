@@ -32,8 +32,11 @@ def test_tlog_round_trip_readable_by_mavutil(tmp_path: Path) -> None:
     assert records[0][1] == inbound
     conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
     msgs = []
-    while (msg := conn.recv_match()) is not None:
-        msgs.append((msg.get_type(), msg.get_srcComponent(), getattr(msg, "_timestamp", None)))
+    try:
+        while (msg := conn.recv_match()) is not None:
+            msgs.append((msg.get_type(), msg.get_srcComponent(), getattr(msg, "_timestamp", None)))
+    finally:
+        conn.close()
     assert [(t, c) for t, c, _ in msgs] == [
         ("HEARTBEAT", 1), ("HEARTBEAT", 191), ("SET_POSITION_TARGET_LOCAL_NED", 191),
     ]
