@@ -16,9 +16,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import functools
 import time
-from collections.abc import Callable, Coroutine
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -26,10 +25,11 @@ import numpy as np
 import pymap3d
 import pytest
 from fake_autopilot import WAIT_S, FakeAutopilot, connected
+from mission_support import NoPlanner, in_loop
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.cli import DEFAULT_CONFIG
-from companion.config import Config, load_config, replace_path
+from companion.config import load_config, replace_path
 from companion.estimator import Measurement
 from companion.mavlink.autopilot import autopilot_for
 from companion.mavlink.events import GpsGlobalOrigin, HomePosition
@@ -44,19 +44,7 @@ PX4_POSCTL = 3 << 16
 ORIGIN = (46.55, 7.98, 2000.0)
 
 
-class _NoPlanner:
-    """Stands in for the CasADi planner where a test never plans (the domain is all it needs)."""
-
-    def __init__(self, cfg: Config) -> None:
-        a, m = cfg.area, cfg.density.margin_m
-        self.domain_n = (a.north_min_m - m, a.north_max_m + m)
-        self.domain_e = (a.east_min_m - m, a.east_max_m + m)
-
-    def plan(self, req: PlanRequest) -> PlanResult:
-        raise AssertionError("no plan expected")
-
-
-class _SlowMove(_NoPlanner):
+class _SlowMove(NoPlanner):
     """The final move to the estimate: a 1-2 s brake from 0.3 m/s."""
 
     def plan(self, req: PlanRequest) -> PlanResult:
@@ -65,15 +53,7 @@ class _SlowMove(_NoPlanner):
         return PlanResult(traj, True, "ok", 0.01, 5, 0.0)
 
 
-def _in_loop(test: Callable[..., Coroutine[Any, Any, None]]) -> Callable[..., None]:
-    @functools.wraps(test)
-    def run(*args: Any, **kwargs: Any) -> None:
-        asyncio.run(asyncio.wait_for(test(*args, **kwargs), timeout=30))
-
-    return run
-
-
-def _mission(tmp_path: Path, planner: type[_NoPlanner] = _NoPlanner, **overrides: Any) -> Mission:
+def _mission(tmp_path: Path, planner: type[NoPlanner] = NoPlanner, **overrides: Any) -> Mission:
     cfg = load_config(DEFAULT_CONFIG)
     for key, value in overrides.items():
         cfg = replace_path(cfg, key, value)
@@ -95,7 +75,7 @@ def _send_as(fake: FakeAutopilot, mav: mavlink.MAVLink, msg: Any) -> None:
     fake.transport.sendto(msg.pack(mav), fake.peer)
 
 
-@_in_loop
+@in_loop
 async def test_positions_of_another_system_never_reach_the_track(tmp_path: Path) -> None:
     m = _mission(tmp_path)
     fake = FakeAutopilot(armed=True, custom_mode=PX4_OFFBOARD)
@@ -122,12 +102,12 @@ def test_mission_time_is_monotonic(tmp_path: Path) -> None:
     assert m.epoch + m.now() == pytest.approx(time.monotonic(), abs=0.5)
 
 
-@_in_loop
+@in_loop
 async def test_a_wall_clock_step_does_not_drop_positions(tmp_path: Path) -> None:
     """Mission and link on the monotonic clock, the wall clock stepping back 30 s mid-flight."""
     step = [0.0]
     cfg = load_config(DEFAULT_CONFIG)
-    m = Mission(cfg, log_dir=tmp_path, planner=_NoPlanner(cfg),  # type: ignore[arg-type]
+    m = Mission(cfg, log_dir=tmp_path, planner=NoPlanner(cfg),  # type: ignore[arg-type]
                 wall_clock=lambda: time.time() + step[0])
     fake = FakeAutopilot(armed=True, custom_mode=PX4_OFFBOARD)
     async with connected(fake, clock=m.clock) as link:
@@ -147,7 +127,7 @@ async def test_a_wall_clock_step_does_not_drop_positions(tmp_path: Path) -> None
     assert last is not None and 0.0 <= m.now() - last.time_s < 1.0  # fresh: the stale-position check works
 
 
-@_in_loop
+@in_loop
 async def test_the_pilot_wins_during_the_final_move(tmp_path: Path) -> None:
     m = _mission(tmp_path, _SlowMove, **{"mission.on_localized": "hover", "mission.action_timeout_s": 2.0})
     fake = FakeAutopilot(armed=True, custom_mode=PX4_OFFBOARD)
@@ -200,7 +180,7 @@ async def _hand_over_outside(m: Mission, link: Link, state: State) -> None:
 
 
 @pytest.mark.parametrize("state", [State.WAIT_HANDOVER, State.ENGAGING])
-@_in_loop
+@in_loop
 async def test_no_handover_and_no_engagement_outside_the_area(tmp_path: Path, state: State) -> None:
     m = _mission(tmp_path, **{"mission.handover_timeout_s": 0.5})
     fake = FakeAutopilot(armed=True, custom_mode=PX4_OFFBOARD)  # armed, airborne, in our mode
@@ -234,7 +214,7 @@ def _home_message(mav: mavlink.MAVLink, home_ned: tuple[float, float, float],
                                     *local_xyz, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0)
 
 
-@_in_loop
+@in_loop
 async def test_ardupilot_frame_origin_is_gps_global_origin_not_home(tmp_path: Path) -> None:
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     home = _home_message(mav, (80.0, 30.0, 0.0), (0.0, 0.0, 0.0))  # as ArduPilot sends it
@@ -250,7 +230,7 @@ async def test_ardupilot_frame_origin_is_gps_global_origin_not_home(tmp_path: Pa
     assert (lat, lon) == pytest.approx(pymap3d.ned2geodetic(80.0, 30.0, 0.0, *ORIGIN)[:2], abs=1e-7)
 
 
-@_in_loop
+@in_loop
 async def test_px4_frame_origin_from_home_position(tmp_path: Path) -> None:
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     home = _home_message(mav, (80.0, 30.0, 0.0), (80.0, 30.0, 0.0))  # PX4: home's local x, y, z
@@ -259,7 +239,7 @@ async def test_px4_frame_origin_from_home_position(tmp_path: Path) -> None:
     assert got[:2] == pytest.approx(ORIGIN[:2], abs=1e-6) and got[2] == pytest.approx(ORIGIN[2], abs=0.01)
 
 
-@_in_loop
+@in_loop
 async def test_the_final_action_streams_until_the_autopilot_accepts_the_mode(tmp_path: Path) -> None:
     """PX4 leaves OFFBOARD on a gap: the stream stops on the autopilot's ACK of the mode command,
     not on any accepted COMMAND_ACK a router forwards (a ground station's, another command's)."""

@@ -10,44 +10,25 @@ stop comes while engaging, and a second stop still ends ``run()`` with a result.
 from __future__ import annotations
 
 import asyncio
-import functools
-from collections.abc import Awaitable, Callable, Coroutine
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
 from fake_autopilot import FakeAutopilot
+from mission_support import NoPlanner, in_loop
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.cli import DEFAULT_CONFIG
-from companion.config import Config, load_config, replace_path
+from companion.config import load_config, replace_path
 from companion.mavlink.autopilot import Autopilot, autopilot_for
 from companion.mavlink.link import Link
 from companion.mission import Mission, MissionResult
-from companion.planner import PlanRequest, PlanResult
 from companion.supervisor import State
 from companion.tracking import TrackPoint
 
 PX4_OFFBOARD, PX4_POSCTL = 6 << 16, 3 << 16
 PX4_LOITER = (4.0, 3.0)  # DO_SET_MODE param2, param3: AUTO.LOITER
 PX4_LAND = (4.0, 6.0)
-
-
-class _NoPlanner:
-    def __init__(self, cfg: Config) -> None:
-        a, m = cfg.area, cfg.density.margin_m
-        self.domain_n = (a.north_min_m - m, a.north_max_m + m)
-        self.domain_e = (a.east_min_m - m, a.east_max_m + m)
-
-    def plan(self, req: PlanRequest) -> PlanResult:
-        raise RuntimeError("no plan in these tests")
-
-
-def _in_loop(test: Callable[..., Coroutine[Any, Any, None]]) -> Callable[..., None]:
-    @functools.wraps(test)
-    def run(*args: Any, **kwargs: Any) -> None:
-        asyncio.run(asyncio.wait_for(test(*args, **kwargs), timeout=30))
-
-    return run
 
 
 Scene = Callable[[Mission, Link, Autopilot], Awaitable[None]]
@@ -60,7 +41,7 @@ async def _mission_in(tmp_path: Path, fake: FakeAutopilot, scene: Scene,
     cfg = replace_path(load_config(DEFAULT_CONFIG), "link.url", f"udpout:127.0.0.1:{port}")
     for key, value in overrides.items():
         cfg = replace_path(cfg, key, value)
-    m = Mission(cfg, log_dir=tmp_path, planner=_NoPlanner(cfg))  # type: ignore[arg-type]
+    m = Mission(cfg, log_dir=tmp_path, planner=NoPlanner(cfg))  # type: ignore[arg-type]
     reached = asyncio.Event()
 
     async def supervise(link: Link) -> None:
@@ -83,6 +64,29 @@ def _stop(m: Mission, task: asyncio.Task[MissionResult]) -> None:
     task.cancel()
 
 
+Stopped = tuple[MissionResult, int, list[tuple[float, float]]]  # result, setpoints, DO_SET_MODEs
+
+
+async def _stopped_when(tmp_path: Path, fake: FakeAutopilot, scene: Scene,
+                        ready: Callable[[], Awaitable[Any]], **overrides: Any) -> Stopped:
+    """Run ``scene``, stop the mission once ``ready()`` returns; what the fake got after the stop."""
+    m, task, reached = await _mission_in(tmp_path, fake, scene, **overrides)
+    try:
+        await reached.wait()
+        await ready()
+        n0 = len(fake.received)
+        _stop(m, task)
+        res = await task
+        return (res, *_sent_after(fake, n0))
+    finally:
+        await fake.stop()
+
+
+async def _command_sent(fake: FakeAutopilot) -> None:
+    await fake.wait_received("COMMAND_LONG")
+    await asyncio.sleep(0.05)
+
+
 def _main_sub(fake: FakeAutopilot) -> tuple[int, int]:
     """PX4 custom_mode = sub << 24 | main << 16."""
     return (fake.custom_mode >> 16) & 0xFF, (fake.custom_mode >> 24) & 0xFF
@@ -96,28 +100,19 @@ def _sent_after(fake: FakeAutopilot, n0: int) -> tuple[int, list[tuple[float, fl
     return setpoints, modes
 
 
-@_in_loop
+@in_loop
 async def test_a_stop_while_searching_hands_the_vehicle_to_hold(tmp_path: Path) -> None:
     fake = FakeAutopilot(armed=True, custom_mode=PX4_OFFBOARD)
 
     async def searching(m: Mission, link: Link, ap: Autopilot) -> None:
         m.sup.state = State.SEARCH
 
-    m, task, reached = await _mission_in(tmp_path, fake, searching)
-    try:
-        await reached.wait()
-        await asyncio.sleep(0.3)
-        n0 = len(fake.received)
-        _stop(m, task)
-        res = await task
-        setpoints, modes = _sent_after(fake, n0)
-    finally:
-        await fake.stop()
+    res, _, modes = await _stopped_when(tmp_path, fake, searching, lambda: asyncio.sleep(0.3))
     assert modes == [PX4_LOITER] and _main_sub(fake) == (4, 3)
     assert res.stopped_by == "SIGTERM" and res.reason == "stopped (SIGTERM)"
 
 
-@_in_loop
+@in_loop
 async def test_a_stop_during_the_final_action_carries_it_out(tmp_path: Path) -> None:
     """The stop comes while LAND is unanswered (its first command lost): LAND is sent again,
     with the stream going on until it is accepted, not dropped with the vehicle in OFFBOARD."""
@@ -128,23 +123,14 @@ async def test_a_stop_during_the_final_action_carries_it_out(tmp_path: Path) -> 
         fake.replies[mavlink.MAV_CMD_DO_SET_MODE] = [None]  # the first LAND is lost
         await m._finish(ap, "land")
 
-    m, task, reached = await _mission_in(tmp_path, fake, landing, **{"mission.action_timeout_s": 5.0})
-    try:
-        await reached.wait()
-        await fake.wait_received("COMMAND_LONG")
-        await asyncio.sleep(0.05)
-        n0 = len(fake.received)
-        _stop(m, task)
-        res = await task
-        setpoints, modes = _sent_after(fake, n0)
-    finally:
-        await fake.stop()
+    res, _, modes = await _stopped_when(tmp_path, fake, landing, lambda: _command_sent(fake),
+                                        **{"mission.action_timeout_s": 5.0})
     assert modes and set(modes) == {PX4_LAND}, modes
     assert _main_sub(fake) == (4, 6)  # AUTO.LAND
     assert res.stopped_by == "SIGTERM"
 
 
-@_in_loop
+@in_loop
 async def test_a_stop_while_engaging_waits_for_the_mode_then_hands_back(tmp_path: Path) -> None:
     """OFFBOARD accepted, the HEARTBEAT showing it 0.4 s later: the stop must not conclude from
     the last HEARTBEAT (POSCTL) that the pilot has the vehicle."""
@@ -154,22 +140,14 @@ async def test_a_stop_while_engaging_waits_for_the_mode_then_hands_back(tmp_path
         m.sup.state = State.ENGAGING
         await m._do_engage(ap)
 
-    m, task, reached = await _mission_in(tmp_path, fake, engaging, **{"mission.prestream_s": 1.0})
-    try:
-        await reached.wait()
-        await fake.wait_received("COMMAND_LONG")  # DO_SET_MODE OFFBOARD, accepted at once
-        await asyncio.sleep(0.05)
-        n0 = len(fake.received)
-        _stop(m, task)
-        await task
-        setpoints, modes = _sent_after(fake, n0)
-    finally:
-        await fake.stop()
+    # stopped once DO_SET_MODE OFFBOARD went out (and was accepted at once)
+    _, setpoints, modes = await _stopped_when(tmp_path, fake, engaging, lambda: _command_sent(fake),
+                                              **{"mission.prestream_s": 1.0})
     assert modes == [PX4_LOITER] and setpoints > 0
     assert _main_sub(fake) == (4, 3)  # AUTO.LOITER: not left in OFFBOARD without a stream
 
 
-@_in_loop
+@in_loop
 async def test_a_stop_while_engaging_a_vehicle_the_pilot_keeps_sends_no_mode(tmp_path: Path) -> None:
     fake = FakeAutopilot(armed=True, custom_mode=PX4_POSCTL,
                          replies={mavlink.MAV_CMD_DO_SET_MODE: [mavlink.MAV_RESULT_DENIED] * 20})
@@ -178,20 +156,12 @@ async def test_a_stop_while_engaging_a_vehicle_the_pilot_keeps_sends_no_mode(tmp
         m.sup.state = State.ENGAGING
         await m._do_engage(ap)
 
-    m, task, reached = await _mission_in(tmp_path, fake, engaging, **{"mission.prestream_s": 1.0})
-    try:
-        await reached.wait()
-        await fake.wait_received("COMMAND_LONG")
-        n0 = len(fake.received)
-        _stop(m, task)
-        await task
-        _, modes = _sent_after(fake, n0)
-    finally:
-        await fake.stop()
+    _, _, modes = await _stopped_when(tmp_path, fake, engaging, lambda: _command_sent(fake),
+                                      **{"mission.prestream_s": 1.0})
     assert modes == [] and fake.custom_mode == PX4_POSCTL
 
 
-@_in_loop
+@in_loop
 async def test_a_second_stop_still_ends_with_a_result(tmp_path: Path) -> None:
     fake = FakeAutopilot(armed=True, custom_mode=PX4_OFFBOARD,
                          replies={mavlink.MAV_CMD_DO_SET_MODE: [None] * 50})  # the hold is never answered
