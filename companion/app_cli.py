@@ -199,7 +199,8 @@ def mock_process(flavor: str, port: int, target: tuple[float, float], seed: int,
     with open(stats_path.with_name("mock_stderr.log"), "wb") as err:
         # a session of its own: a Ctrl-C at the terminal goes to the companion, which stops the
         # vehicle and then the mock; the mock must not die under it meanwhile
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True,
+                                preexec_fn=_die_with_parent())  # noqa: PLW1509 - a libc call only
         try:
             yield proc
         finally:
@@ -210,6 +211,26 @@ def mock_process(flavor: str, port: int, target: tuple[float, float], seed: int,
                 except subprocess.TimeoutExpired:
                     proc.kill()
                     proc.wait()
+
+
+def _die_with_parent() -> Callable[[], None] | None:
+    """Linux: the mock gets SIGTERM (and stops as on Ctrl-C) if the companion dies without
+    stopping it (SIGKILL, a test runner's timeout): in its own session nothing else would reach it.
+    The function runs in the child between fork and exec, so it only calls into libc."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    pr_set_pdeathsig = 1
+
+    def set_pdeathsig() -> None:
+        prctl(pr_set_pdeathsig, int(signal.SIGTERM))
+
+    return set_pdeathsig
 
 
 def demo_config(cfg: Config, port: int, sigma: float) -> Config:

@@ -10,6 +10,7 @@ writes it only when stopped properly); the exit status.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -106,3 +107,39 @@ def test_a_stop_signal_leaves_the_vehicle_holding_and_writes_the_report(
     # setpoints went on until the autopilot took the hold (PX4 leaves OFFBOARD on a gap)
     sps = [t for t, m in frames if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     assert sps and max(sps) >= t_signal - 0.2
+
+
+def _running(pid: str) -> bool:
+    """Alive and not a zombie waiting for an init that does not reap (containers)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+@pytest.mark.slow
+def test_the_mock_does_not_outlive_a_killed_companion(tmp_path: Path) -> None:
+    """SIGKILL leaves no chance to clean up; the mock (in a session of its own) must still go."""
+    out = tmp_path / "demo"
+    cmd = [sys.executable, "-m", "companion.cli", "demo", "--target=-25,15", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        _wait_search(proc, out, timeout_s=60.0)
+        children = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True,
+                                  check=False).stdout.split()
+        assert children, "no mock child found"
+        proc.kill()
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and any(_running(pid) for pid in children):
+            time.sleep(0.1)
+        alive = [pid for pid in children if _running(pid)]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    for pid in alive:  # do not leave it running if the test fails
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(int(pid), signal.SIGKILL)
+    assert alive == [], "the mock outlived the companion"
+    assert (out / "mock_stats.json").exists()  # it stopped as on Ctrl-C (SIGTERM), stats written
