@@ -488,8 +488,7 @@ class Mission:
         took the vehicle): send nothing more, at once; the supervisor reports it on its next tick."""
         if self._ap is None or self.sup.state not in (State.SEARCH, State.HOLD, State.LOCALIZED):
             return False
-        hb = link.autopilot
-        return hb is not None and (not hb.armed or not self._ap.is_companion_mode(hb))
+        return self._pilot_has_it(self._ap, link) is not None
 
     # ------------------------------------------------------------------ planner
 
@@ -722,7 +721,6 @@ class Mission:
         auto_takeoff / reengage after a link loss, take it ourselves."""
         mc = self.cfg.mission
         deadline = self.now() + mc.handover_timeout_s
-        warned = False
         last_outside: str | None = None
         while self.now() < deadline:
             if self._link_lost():
@@ -731,12 +729,11 @@ class Mission:
             if hb is not None and hb.armed and self._airborne():
                 outside = self._outside_area()
                 if outside is not None:  # a hold there would be a setpoint step to the area's edge
-                    self._streaming, self._traj, last_outside = False, None, outside  # rebuilt inside
-                    if not warned:
-                        warned = True
+                    if last_outside is None:
                         log.warning("no handover: %s", outside)
                         self._event("warning", text=f"no handover: {outside}")
                         self._statustext(f"fly into the area: {outside}"[:50], MAV_SEVERITY_WARNING)
+                    self._streaming, self._traj, last_outside = False, None, outside  # rebuilt inside
                     await asyncio.sleep(0.1)
                     continue
                 if self._traj is None or not self._streaming:
@@ -915,9 +912,10 @@ class Mission:
         lat, lon, _ = pymap3d.ned2geodetic(north_m, east_m, 0.0, *self._origin)
         return float(lat), float(lon)
 
-    def _pilot_has_it(self, ap: Autopilot) -> str | None:
+    def _pilot_has_it(self, ap: Autopilot, link: Link | None = None) -> str | None:
         """Why the vehicle is no longer ours (disarmed, or out of our mode), or None."""
-        hb = self._link.autopilot if self._link is not None else None
+        link = link or self._link
+        hb = link.autopilot if link is not None else None
         if hb is None:
             return None
         if not hb.armed:
