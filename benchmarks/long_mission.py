@@ -23,6 +23,7 @@ peak and the process's peak RSS (``resource.getrusage``). ``--json OUT`` writes 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import resource
 import sys
@@ -164,6 +165,8 @@ def long_mission(
             next_replan = t + period
         n = k + 1
         if n in wanted:
+            if traced:  # what is retained, not garbage a later collection would free (CasADi's
+                gc.collect()  # wrappers form cycles; where a gen-2 pass falls moved this by MBs)
             cur, peak = tracemalloc.get_traced_memory() if traced else (None, None)
             # least squares only (the EKF's state is fixed-size): None for the EKF
             ws, pc = getattr(estimator, "working_set_size", None), getattr(estimator, "prior_count", None)
