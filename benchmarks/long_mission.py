@@ -3,12 +3,12 @@
     .venv/bin/python benchmarks/long_mission.py [--config configs/default.yaml] [--minutes 30]
                                                 [--target N,E] [--seed K] [--json OUT]
 
-The closed loop of ``companion.sim.simulate`` (ideal tracking, a range every 1/rate_hz s,
+The closed loop of ``companion.study.sim.simulate`` (ideal tracking, a range every 1/rate_hz s,
 replans every ``planner.replan_period_s``), driven here step by step so that each call can be
 timed and the state sizes read; the mission never terminates (no localization test, and
 ``termination.max_sigma_m`` is made tiny so the planner keeps asking for information, as a
 mission that cannot localize would). Beside the sim, the vehicle's position goes into a
-:class:`companion.tracking.VehicleTrack` of the mission's size at 10 Hz, as LOCAL_POSITION_NED
+:class:`companion.search.tracking.VehicleTrack` of the mission's size at 10 Hz, as LOCAL_POSITION_NED
 would.
 
 Two passes over the same seeded mission (identical results): a timing pass without tracemalloc
@@ -36,19 +36,22 @@ from typing import Any
 
 import numpy as np
 
-from companion.config import Config, load_config, replace_path
-from companion.estimator import Measurement
-from companion.planner import Planner
-from companion.sim import DensityHistory, make_estimator_from_config, make_request, measurement_model
-from companion.tracking import TrackPoint, VehicleTrack
-from companion.trajectory import Trajectory, hover
+from companion.config import Config, replace_path
+from companion.config.loader import load_config
+from companion.estimation import Measurement
+from companion.maths.trajectory import Trajectory, hover
+from companion.planning import Planner
+from companion.search.history import DensityHistory
+from companion.search.models import make_estimator_from_config, measurement_model
+from companion.search.request import make_request
+from companion.search.tracking import TrackPoint, VehicleTrack
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
 PROBES = (100, 1000, 1800, 3600)
 """Measurement counts at which state sizes (and, under tracemalloc, memory) are read."""
 TRACK_RATE_HZ = 10.0
 TRACK_MAXLEN = 4000
-"""The mission's VehicleTrack size (companion/mission.py)."""
+"""The mission's VehicleTrack size (companion/app/mission.py)."""
 
 
 def long_config(cfg: Config, minutes: float) -> Config:
@@ -105,7 +108,7 @@ def long_mission(
     traced: bool = False,
     on_probe: Callable[[Probe], None] | None = None,
 ) -> LongRun:
-    """The closed loop of :func:`companion.sim.simulate` for ``termination.max_time_s``, without
+    """The closed loop of :func:`companion.study.sim.simulate` for ``termination.max_time_s``, without
     the termination test. Deterministic for (cfg, target, seed). ``traced``: read tracemalloc
     (started by the caller) at each probe."""
     rng = np.random.default_rng(seed)

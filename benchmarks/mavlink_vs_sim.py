@@ -24,10 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.app_cli import run_demo_mission
-from companion.cli import DEFAULT_CONFIG
-from companion.config import load_config, replace_path
-from companion.sim import simulate
+from companion.cli.flight import run_demo_mission
+from companion.cli.main import DEFAULT_CONFIG
+from companion.config import replace_path
+from companion.config.loader import load_config
+from companion.study.sim import simulate
 
 TARGETS = ((-25.0, 15.0), (18.0, -12.0), (30.0, 25.0), (-8.0, -30.0), (10.0, 28.0))
 

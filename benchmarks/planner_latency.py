@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sys
 
-from companion.cli import main
+from companion.cli.main import main
 
 if __name__ == "__main__":
     sys.exit(main(["bench", "planner", *sys.argv[1:]]))

@@ -20,7 +20,7 @@ from numpy.polynomial import polynomial as P
 from scipy.integrate import quad
 from scipy.interpolate import BPoly
 
-from companion import bernstein as bz
+from companion.maths import bernstein as bz
 
 values = st.floats(min_value=-10.0, max_value=10.0, allow_nan=False, allow_infinity=False)
 

@@ -12,11 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from companion import cli
-from companion.config import load_config, replace_path
+import companion.cli.main as cli
+from companion.app.mission import Mission
+from companion.app.report import plot_mission
+from companion.config import replace_path
+from companion.config.loader import load_config
 from companion.errors import ConfigError
-from companion.mission import Mission
-from companion.report import plot_mission
 
 
 def test_run_requires_a_config(capsys: pytest.CaptureFixture[str]) -> None:

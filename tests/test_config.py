@@ -18,9 +18,9 @@ from companion.config import (
     VehicleConfig,
     as_dict,
     config_from_dict,
-    load_config,
     replace_path,
 )
+from companion.config.loader import load_config
 from companion.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -280,7 +280,7 @@ def test_bundled_configs_load(name: str) -> None:
 
 
 # ------------------------------------------------------------------------------------------
-# Bugs in companion/config.py found by this suite (left red on purpose until fixed there)
+# Bugs in companion/config/schema.py found by this suite (left red on purpose until fixed there)
 # ------------------------------------------------------------------------------------------
 
 

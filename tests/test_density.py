@@ -12,8 +12,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.integrate import quad
 
-from companion import bernstein
-from companion.density import (
+from companion.maths import bernstein
+from companion.maths.density import (
     AxisDensity,
     Density2D,
     axis_density,

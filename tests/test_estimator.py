@@ -13,7 +13,7 @@ import pytest
 from numpy.typing import NDArray
 
 from companion.errors import InputError
-from companion.estimator import (
+from companion.estimation import (
     EkfEstimator,
     Estimate,
     LeastSquaresEstimator,
@@ -25,7 +25,7 @@ from companion.estimator import (
     innovation,
     make_estimator,
 )
-from companion.measurement import MeasurementModel, RangeModel, RssModel
+from companion.maths.measurement import MeasurementModel, RangeModel, RssModel
 
 FloatArray = NDArray[np.float64]
 

@@ -1,5 +1,5 @@
 """Fisher information: entries against finite-difference Jacobians of the measurement
-functions (written here, independently of companion.measurement), the determinant against the
+functions (written here, independently of companion.maths.measurement), the determinant against the
 paper's pairwise Cauchy-Binet sum and numpy, PSD, degenerate geometry and noise scaling."""
 
 from __future__ import annotations
@@ -12,7 +12,14 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from companion.fim import FimModel, fim_det, fim_det_closed_form, fim_entries, fim_from_jacobians, fim_matrix
+from companion.maths.fim import (
+    FimModel,
+    fim_det,
+    fim_det_closed_form,
+    fim_entries,
+    fim_from_jacobians,
+    fim_matrix,
+)
 
 P0_DBM = -40.0
 D0_M = 1.0

@@ -1,8 +1,8 @@
 """The mission's logs survive ``kill -9`` (issue #6 must-show 4, issue #7 item 7).
 
-The companion runs as its own process (``python -m companion.cli run``) against a ``sitl-mock``
+The companion runs as its own process (``python -m companion.cli.main run``) against a ``sitl-mock``
 subprocess over loopback UDP. Once the mission is in SEARCH (read from its JSON-lines log) it is
-killed with SIGKILL: no ``finally``, no close. What :mod:`companion.recorder` promises is that
+killed with SIGKILL: no ``finally``, no close. What :mod:`companion.app.recorder` promises is that
 each tlog record and each JSON line goes to the OS in one unbuffered ``write``, so the files hold
 whole records up to the kill and nothing half-written; the page cache outlives the process.
 
@@ -31,10 +31,10 @@ import pytest
 import yaml
 from pymavlink import mavutil
 
-from companion.app_cli import free_udp_port
-from companion.config import load_config
-from companion.recorder import tlog_frames
-from companion.replay import replay_tlog
+from companion.app.recorder import tlog_frames
+from companion.cli.flight import free_udp_port
+from companion.config.loader import load_config
+from companion.study.replay import replay_tlog
 
 pytestmark = pytest.mark.slow
 
@@ -101,7 +101,7 @@ def start(tmp: Path, mock_extra: list[str]) -> Generator[Run, None, None]:
     log_base = tmp / "logs"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     url = f"127.0.0.1:{port}"
-    companion_cmd = [sys.executable, "-m", "companion.cli", "run", "--config", str(cfg_path),
+    companion_cmd = [sys.executable, "-m", "companion.cli.main", "run", "--config", str(cfg_path),
                      "--url", f"udpin:{url}", "--auto-takeoff", "--log-dir", str(log_base)]  # fmt: skip
     mock_cmd = [sys.executable, "-m", "sitl_mock.cli", "--flavor", "px4", "--connect", f"udpout:{url}",
                 f"--target={TARGET[0]},{TARGET[1]}", "--seed", "4", "--sigma", "0.3",

@@ -1,7 +1,7 @@
 """Memory over a long mission: what grows and what stays bounded in 30 simulated minutes.
 
 Issue #7 item 6. The closed loop of ``benchmarks/long_mission.py`` (the loop of
-:func:`companion.sim.simulate` without the termination test; 3600 range measurements at 2 Hz,
+:func:`companion.study.sim.simulate` without the termination test; 3600 range measurements at 2 Hz,
 a replan every 5 s, the vehicle track fed at 10 Hz like LOCAL_POSITION_NED) runs once under
 tracemalloc. No timing is asserted here; the benchmark prints those figures.
 
@@ -21,8 +21,9 @@ import tracemalloc
 import pytest
 
 from benchmarks.long_mission import PROBES, TRACK_MAXLEN, LongRun, long_config, long_mission
-from companion.cli import DEFAULT_CONFIG
-from companion.config import Config, load_config
+from companion.cli.main import DEFAULT_CONFIG
+from companion.config import Config
+from companion.config.loader import load_config
 
 pytestmark = pytest.mark.slow
 

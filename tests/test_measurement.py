@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.errors import InputError
-from companion.measurement import (
+from companion.maths.measurement import (
     MeasurementModel,
     RangeModel,
     RssModel,

@@ -13,10 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion import density
-from companion.config import Config, load_config, replace_path
-from companion.planner import Planner, PlanRequest
-from companion.sim import simulate
+from companion.config import Config, replace_path
+from companion.config.loader import load_config
+from companion.maths import density
+from companion.planning import Planner, PlanRequest
+from companion.study.sim import simulate
 
 REPO = Path(__file__).resolve().parents[1]
 TARGET = (-25.0, 15.0)

@@ -14,8 +14,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from companion import cli, paper
-from companion.config import Config, as_dict, load_config, replace_path
+import companion.cli.main as cli
+from companion.config import Config, as_dict, replace_path
+from companion.config.loader import load_config
+from companion.study import paper
 
 SHORT_T_MAX_S = 25.0
 RUNS = 2
@@ -196,7 +198,7 @@ def test_identical_whatever_the_workers(outcomes: tuple[paper.PaperOutcome, pape
 
 
 def test_figures_written(written: tuple[Path, Path]) -> None:
-    from companion.paper_figures import FIGURE_FILES
+    from companion.study.figures import FIGURE_FILES
 
     for name in FIGURE_FILES:
         p = written[0] / name

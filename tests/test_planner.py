@@ -16,10 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion import density
-from companion.config import Config, config_from_dict, load_config, replace_path
-from companion.planner import Planner, PlanRequest, brake_trajectory
-from companion.trajectory import Trajectory
+from companion.config import Config, config_from_dict, replace_path
+from companion.config.loader import load_config
+from companion.maths import density
+from companion.maths.trajectory import Trajectory
+from companion.planning import Planner, PlanRequest, brake_trajectory
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -24,9 +24,10 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.config import Config, load_config
-from companion.recorder import tlog_frames
-from companion.replay import ReplayResult, replay_tlog, tlog_records
+from companion.app.recorder import tlog_frames
+from companion.config import Config
+from companion.config.loader import load_config
+from companion.study.replay import ReplayResult, replay_tlog, tlog_records
 
 DATA = Path(__file__).resolve().parent / "data"
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"

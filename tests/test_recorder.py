@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
-from companion.recorder import JsonlLog, TlogWriter, tlog_frames
+from companion.app.recorder import JsonlLog, TlogWriter, tlog_frames
 
 
 class _StuckDisk:

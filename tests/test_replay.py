@@ -1,4 +1,4 @@
-"""Replay of recorded tlogs through endpoint -> track -> estimator (-> planner): companion/replay.py.
+"""Replay of recorded tlogs through endpoint -> track -> estimator (-> planner): companion/study/replay.py.
 
 The two committed logs are real autopilots in SITL with a simulated beacon (tests/data/README.md):
 PX4 v1.16 (target at (18, -12)) and ArduCopter 4.7 (target at (-14, 22)).
@@ -18,13 +18,14 @@ from hypothesis import strategies as st
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.cli import main
-from companion.config import Config, load_config, replace_path
+from companion.app.recorder import TlogWriter, tlog_frames
+from companion.cli.main import main
+from companion.config import Config, replace_path
+from companion.config.loader import load_config
 from companion.errors import InputError
 from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.events import BeaconInputSpec, Event
-from companion.recorder import TlogWriter, tlog_frames
-from companion.replay import ReplayResult, replay_tlog, tlog_records
+from companion.study.replay import ReplayResult, replay_tlog, tlog_records
 
 DATA = Path(__file__).resolve().parent / "data"
 PX4 = DATA / "px4_sitl_beacon.tlog"

@@ -9,9 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.cli import main
-from companion.config import load_config, replace_path
-from companion.sim import is_localized, simulate
+from companion.cli.main import main
+from companion.config import replace_path
+from companion.config.loader import load_config
+from companion.search.termination import is_localized
+from companion.study.sim import simulate
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -56,7 +58,7 @@ def test_localizes_several_targets_with_small_final_error(paper_cfg) -> None:  #
 def test_termination_uses_the_own_estimate_only(paper_cfg) -> None:  # type: ignore[no-untyped-def]
     """The stop test sees the estimate and the vehicle, never the truth: near a confident
     estimate it stops, far from it or with a wide or ambiguous estimate it does not."""
-    from companion.estimator import Estimate
+    from companion.estimation import Estimate
 
     def est(sigma: float, ambiguous: bool = False) -> Estimate:
         return Estimate(north_m=5.0, east_m=5.0, cov=np.eye(2) * sigma**2, n_measurements=50, time_s=10.0,
@@ -89,20 +91,20 @@ def test_without_fim_runs_and_differs(paper_cfg) -> None:  # type: ignore[no-unt
 
 def _first_fix_request(cfg, planner, target_ne):  # type: ignore[no-untyped-def]
     """The first plan of a mission: one range, taken at rest over the start."""
-    from companion import sim
-    from companion.estimator import Measurement
+    from companion.estimation import Measurement
+    from companion.search import history, models, request, termination
 
-    model = sim.measurement_model(cfg)
-    estimator = sim.make_estimator_from_config(cfg, model)
+    model = models.measurement_model(cfg)
+    estimator = models.make_estimator_from_config(cfg, model)
     alt = cfg.vehicle.search_altitude_m
     start = np.array([cfg.vehicle.start_north_m, cfg.vehicle.start_east_m])
     z = float(model.predict(np.array([start[0], start[1], -alt]), np.asarray(target_ne, float)))
     estimator.update(Measurement(time_s=0.0, sensor_north_m=float(start[0]), sensor_east_m=float(start[1]),
                                  sensor_down_m=-alt, value=z, kind=model.kind))
     est = estimator.estimate()
-    assert est is not None and sim.is_first_fix(est)
-    history = sim.DensityHistory(cfg, planner.domain_n, planner.domain_e)
-    return sim.make_request(cfg, planner, 0.0, start, np.zeros(2), est, history.density(), alt, None)
+    assert est is not None and termination.is_first_fix(est)
+    history = history.DensityHistory(cfg, planner.domain_n, planner.domain_e)
+    return request.make_request(cfg, planner, 0.0, start, np.zeros(2), est, history.density(), alt, None)
 
 
 @pytest.mark.parametrize("sigma_m", [0.1, 0.5, 1.0])
@@ -112,7 +114,7 @@ def test_first_leg_tells_the_mirror_pair_apart_with_fim_and_flies_straight_witho
     measurements tell apart the mirror pair across the line straight on (the term's own measure),
     and give evidence against the target's mirror image across the leg as flown (what the
     estimator's multi-start faces at the first replan); without it, straight and blind to both."""
-    from companion.planner import Planner
+    from companion.planning import Planner
 
     target = (20.0, 25.0)
     period = paper_cfg.planner.replan_period_s

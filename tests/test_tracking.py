@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from companion.tracking import TrackPoint, VehicleTrack
+from companion.search.tracking import TrackPoint, VehicleTrack
 
 
 def test_interpolates_between_reports() -> None:

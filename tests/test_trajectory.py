@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.interpolate import BPoly
 
-from companion.trajectory import Trajectory, TrajectorySample, hover
+from companion.maths.trajectory import Trajectory, TrajectorySample, hover
 
 coords = st.floats(min_value=-50.0, max_value=50.0, allow_nan=False, allow_infinity=False)
 

@@ -1,7 +1,7 @@
 """Integration fixtures: the companion against the ``sitl-mock`` subprocess over real loopback UDP.
 
 Each test runs one whole mission in real time (the mock runs at speedup 1), through
-:func:`companion.app_cli.run_demo_mission` (the code path of ``companion demo``): the mock is a
+:func:`companion.cli.flight.run_demo_mission` (the code path of ``companion demo``): the mock is a
 child process that ``mock_process`` always stops (SIGINT, then SIGKILL) in a ``finally``, also
 when a test fails or times out. The outcome is read where it can be checked independently:
 
@@ -23,9 +23,9 @@ from typing import Any
 import pytest
 from integration_support import MissionRun, mission_config
 
-from companion.app_cli import run_demo_mission
+from companion.cli.flight import run_demo_mission
 from companion.config import Config, replace_path
-from companion.planner import Planner
+from companion.planning import Planner
 
 RunMission = Callable[..., MissionRun]
 

@@ -12,9 +12,10 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.cli import DEFAULT_CONFIG
-from companion.config import Config, load_config, replace_path
-from companion.recorder import tlog_frames
+from companion.app.recorder import tlog_frames
+from companion.cli.main import DEFAULT_CONFIG
+from companion.config import Config, replace_path
+from companion.config.loader import load_config
 
 COMPANION_COMPONENT = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 AUTOPILOT_COMPONENT = 1

@@ -18,7 +18,7 @@ import pytest
 from integration_support import MissionRun
 
 from companion.config import Config
-from companion.planner import Planner, PlanRequest, PlanResult
+from companion.planning import Planner, PlanRequest, PlanResult
 
 FAIL_FROM_CALL = 3
 LATE_SLEEP_S = 1.6  # > mission.late_solve_s (1.0 s)

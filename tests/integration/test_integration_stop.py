@@ -23,7 +23,7 @@ import pytest
 from integration_support import AUTOPILOT_COMPONENT, COMPANION_COMPONENT
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.recorder import tlog_frames
+from companion.app.recorder import tlog_frames
 
 # The hold modes as the autopilots encode them: PX4 AUTO.LOITER (main 4, sub 3); ArduCopter
 # BRAKE (17) or LOITER (5).
@@ -61,7 +61,7 @@ def _wait_search(proc: subprocess.Popen[bytes], out: Path, timeout_s: float) -> 
 def test_a_stop_signal_leaves_the_vehicle_holding_and_writes_the_report(
         tmp_path: Path, flavor: str, sig: signal.Signals) -> None:
     out = tmp_path / "demo"
-    cmd = [sys.executable, "-m", "companion.cli", "demo", "--flavor", flavor, "--target=-25,15",
+    cmd = [sys.executable, "-m", "companion.cli.main", "demo", "--flavor", flavor, "--target=-25,15",
            "--seed", "2", "--out", str(out)]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     with open(tmp_path / "stdout.log", "wb") as so, open(tmp_path / "stderr.log", "wb") as se:
@@ -122,7 +122,7 @@ def _running(pid: str) -> bool:
 def test_the_mock_does_not_outlive_a_killed_companion(tmp_path: Path) -> None:
     """SIGKILL leaves no chance to clean up; the mock (in a session of its own) must still go."""
     out = tmp_path / "demo"
-    cmd = [sys.executable, "-m", "companion.cli", "demo", "--target=-25,15", "--out", str(out)]
+    cmd = [sys.executable, "-m", "companion.cli.main", "demo", "--target=-25,15", "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         _wait_search(proc, out, timeout_s=60.0)

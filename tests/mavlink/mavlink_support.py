@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.recorder import tlog_frames
+from companion.app.recorder import tlog_frames
 
 DATA_DIR = (Path(__file__).resolve().parents[2] / ".." / "shared" / "data").resolve()
 PX4_LOG = DATA_DIR / "px4_sitl_beacon.tlog"

@@ -9,7 +9,7 @@ from collections.abc import Callable, Coroutine
 from typing import Any
 
 from companion.config import Config
-from companion.planner import PlanRequest, PlanResult
+from companion.planning import PlanRequest, PlanResult
 
 
 class NoPlanner:

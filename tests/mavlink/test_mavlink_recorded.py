@@ -10,9 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from mavlink_support import log_frames
 
+from companion.app.recorder import tlog_frames
 from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.events import BeaconInputSpec, BeaconMeasurement, EkfStatus, Event, Heartbeat
-from companion.recorder import tlog_frames
 
 BEACON = BeaconInputSpec(component=158)
 

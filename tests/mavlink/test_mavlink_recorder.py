@@ -12,10 +12,10 @@ import pytest
 from mavlink_support import log_frames, peer
 from pymavlink import mavutil
 
+from companion.app.recorder import JsonlLog, TlogWriter, tlog_frames
 from companion.errors import InputError
 from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.events import Direction, LandedState, Setpoint
-from companion.recorder import JsonlLog, TlogWriter, tlog_frames
 
 
 def test_tlog_round_trip_readable_by_mavutil(tmp_path: Path) -> None:
@@ -62,7 +62,7 @@ def test_tlog_survives_kill_9(tmp_path: Path) -> None:
     path = tmp_path / "killed.tlog"
     code = (
         "import os, signal, sys\n"
-        "from companion.recorder import TlogWriter, JsonlLog\n"
+        "from companion.app.recorder import TlogWriter, JsonlLog\n"
         f"t = TlogWriter({str(path)!r}); j = JsonlLog({str(path.with_suffix('.jsonl'))!r})\n"
         "for i in range(100):\n"
         "    t.write(bytes([0xFD, 1, 0, 0, i, 1, 1, 0, 0, 0, 7, 0xAA, 0xBB]), 1.0 + i)\n"

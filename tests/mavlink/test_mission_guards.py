@@ -28,16 +28,17 @@ from fake_autopilot import WAIT_S, FakeAutopilot, connected
 from mission_support import NoPlanner, in_loop
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.cli import DEFAULT_CONFIG
-from companion.config import load_config, replace_path
-from companion.estimator import Measurement
+from companion.app.mission import Mission
+from companion.app.supervisor import State
+from companion.cli.main import DEFAULT_CONFIG
+from companion.config import replace_path
+from companion.config.loader import load_config
+from companion.estimation import Measurement
 from companion.mavlink.autopilot import autopilot_for
 from companion.mavlink.events import GpsGlobalOrigin, HomePosition
 from companion.mavlink.link import Link
-from companion.mission import Mission
-from companion.planner import PlanRequest, PlanResult, brake_trajectory
-from companion.supervisor import State
-from companion.tracking import TrackPoint
+from companion.planning import PlanRequest, PlanResult, brake_trajectory
+from companion.search.tracking import TrackPoint
 
 PX4_OFFBOARD = 6 << 16
 PX4_POSCTL = 3 << 16

@@ -18,13 +18,14 @@ from fake_autopilot import FakeAutopilot
 from mission_support import NoPlanner, in_loop
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.cli import DEFAULT_CONFIG
-from companion.config import load_config, replace_path
+from companion.app.mission import Mission, MissionResult
+from companion.app.supervisor import State
+from companion.cli.main import DEFAULT_CONFIG
+from companion.config import replace_path
+from companion.config.loader import load_config
 from companion.mavlink.autopilot import Autopilot, autopilot_for
 from companion.mavlink.link import Link
-from companion.mission import Mission, MissionResult
-from companion.supervisor import State
-from companion.tracking import TrackPoint
+from companion.search.tracking import TrackPoint
 
 PX4_OFFBOARD, PX4_POSCTL = 6 << 16, 3 << 16
 PX4_LOITER = (4.0, 3.0)  # DO_SET_MODE param2, param3: AUTO.LOITER

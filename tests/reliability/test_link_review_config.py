@@ -17,7 +17,8 @@ from typing import Any
 
 import pytest
 
-from companion.config import config_from_dict, load_config
+from companion.config import config_from_dict
+from companion.config.loader import load_config
 from companion.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[2]

@@ -1,7 +1,7 @@
 """Bad configuration at the command line (issue #7 item 3): every invalid file makes
 ``companion run`` and ``companion sim`` exit non-zero with exactly one stderr line naming the
 key path and the reason, before anything starts (no socket, no log directory).
-The loader-level table is tests/test_config.py; this one goes through ``companion.cli.main``.
+The loader-level table is tests/test_config.py; this one goes through ``companion.cli.main.main``.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import pytest
 import yaml
 from test_link_review_config import REFUSED
 
-from companion import cli
+import companion.cli.main as cli
 
 LOG = "mission:\n  log_dir: {log_dir}\n"
 
@@ -88,7 +88,7 @@ def test_invalid_config_one_line_nothing_started(
 
 def test_the_table_can_fail(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The same file without the defect is accepted by the loader (so the table tests the defect)."""
-    from companion.config import load_config
+    from companion.config.loader import load_config
 
     path = tmp_path / "ok.yaml"
     path.write_text("planner:\n  order: 7\n" + LOG.format(log_dir=tmp_path / "x"), encoding="utf-8")

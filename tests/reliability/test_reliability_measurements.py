@@ -19,10 +19,10 @@ import pytest
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.estimator import Measurement, make_estimator
+from companion.estimation import Measurement, make_estimator
+from companion.maths.measurement import MeasurementModel, RangeModel, RssModel
 from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.events import BeaconInputSpec, BeaconMeasurement
-from companion.measurement import MeasurementModel, RangeModel, RssModel
 
 TARGET = np.array([5.0, -3.0])
 RATE_HZ = 2.0

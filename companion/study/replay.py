@@ -10,7 +10,7 @@ measurements with vehicle positions happens exactly as it did (or would have) li
   a usable horizontal position. ArduPilot's local NED origin is its EKF origin and it only streams
   LOCAL_POSITION_NED once that origin is set (about 40 s after boot on SITL).
 - Measurements: each beacon reading is paired on arrival with the vehicle position interpolated
-  (or briefly extrapolated, see :mod:`companion.tracking`) at its arrival time; the slant range is
+  (or briefly extrapolated, see :mod:`companion.search.tracking`) at its arrival time; the slant range is
   to the target on the ground (down = 0) from the vehicle's ``down_m``. A reading that arrives
   before a valid position, or in a gap of the track, cannot be paired: it is counted as
   *unpaired* and never reaches the estimator. Readings of the other kind (RSS while the model is
@@ -26,7 +26,7 @@ stamp, seconds since the epoch). Determinism: the same log and configuration giv
 from comparisons) and, under heavy load, a solve that overruns ``planner.solver.max_wall_time_s``
 can differ.
 
-The tlog is read by :func:`tlog_records`, which unlike :func:`companion.recorder.tlog_frames`
+The tlog is read by :func:`tlog_records`, which unlike :func:`companion.app.recorder.tlog_frames`
 resynchronises after a damaged record instead of raising: the bytes it skips go to the endpoint,
 whose framing recovers any good frame among them and counts the rest as bad frames.
 """
@@ -46,14 +46,16 @@ import numpy as np
 
 from companion.config import Config
 from companion.errors import VehicleError
-from companion.estimator import Estimate, Measurement
+from companion.estimation import Estimate, Measurement
+from companion.maths.trajectory import Trajectory
 from companion.mavlink.autopilot import flavour_of
 from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.events import BeaconInputSpec, BeaconMeasurement, EkfStatus, Heartbeat, LocalPosition
-from companion.planner import Planner
-from companion.sim import DensityHistory, make_estimator_from_config, make_request, measurement_model
-from companion.tracking import TrackPoint, VehicleTrack
-from companion.trajectory import Trajectory
+from companion.planning import Planner
+from companion.search.history import DensityHistory
+from companion.search.models import make_estimator_from_config, measurement_model
+from companion.search.request import make_request
+from companion.search.tracking import TrackPoint, VehicleTrack
 
 log = logging.getLogger(__name__)
 
@@ -123,7 +125,7 @@ def tlog_records(data: bytes, stats: ReadStats | None = None) -> Iterator[tuple[
     """Yield ``(timestamp_s, bytes)`` for each record of tlog ``data``, in file order.
 
     A well-formed record yields its frame (on an intact log: exactly what
-    :func:`companion.recorder.tlog_frames` yields). After a damaged record (no start-of-frame
+    :func:`companion.app.recorder.tlog_frames` yields). After a damaged record (no start-of-frame
     after the stamp, a stamp more than a day from the previous one, a length that does not lead
     to the next record) the reader scans forward to the next record followed by another one and
     yields the skipped bytes as one chunk stamped with the last good time, for the endpoint's
@@ -345,7 +347,7 @@ def replay_tlog(
     LOCAL_POSITION_NED is the vehicle's position; None: the configuration's link target (system
     1, component 1 without a ``link`` section); ``"heartbeat"``: the first component whose
     HEARTBEAT names PX4 or ArduPilot (positions before that HEARTBEAT are ignored). ``plan``: also run the
-    planner every replan period (``planner``: a prebuilt :class:`companion.planner.Planner` for
+    planner every replan period (``planner``: a prebuilt :class:`companion.planning.planner.Planner` for
     ``cfg``, to save building one).
     """
     data = Path(path).read_bytes()

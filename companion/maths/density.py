@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from companion import bernstein
-from companion.bernstein import FloatArray
+from companion.maths import bernstein
+from companion.maths.bernstein import FloatArray
 
 
 def paper_order(n: int) -> int:

@@ -14,13 +14,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from companion.config import Config, config_from_dict, load_config, replace_path
+from companion.config import Config, config_from_dict, replace_path
+from companion.config.loader import load_config
 from companion.errors import CompanionError, ConfigError
 
 log = logging.getLogger("companion")
 
 EXIT_INTERNAL_ERROR = 70  # EX_SOFTWARE: 0 localized, 1 not, 2 bad config or usage, 128 + n signal n
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "default.yaml"
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "default.yaml"
 
 
 def parse_pair(text: str) -> tuple[float, float]:
@@ -46,7 +47,7 @@ def _write_json(path: str, data: Any) -> None:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
-    from companion.sim import simulate
+    from companion.study.sim import simulate
 
     cfg = _load(args.config)
     if args.sigma is not None:
@@ -79,11 +80,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "stream":
-        from companion.app_cli import cmd_bench_stream
+        from companion.cli.flight import cmd_bench_stream
 
         return cmd_bench_stream(args, _load(args.config))
     if args.what == "planner":
-        from companion.bench import bench_planner
+        from companion.study.bench import bench_planner
 
         cfg = _load(args.config)
 
@@ -107,14 +108,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_paper(args: argparse.Namespace) -> int:
-    from companion.paper import run_command
+    from companion.study.paper import run_command
 
     return run_command(config=args.config, runs=args.runs, seed=args.seed, workers=args.workers,
                        faithful=args.faithful, out=args.out)
 
 
 def _add_paper_parser(sub: Any) -> None:
-    """``companion paper``: the paper's Table I and figures (see companion/paper.py)."""
+    """``companion paper``: the paper's Table I and figures (see companion/study/paper.py)."""
     pp = sub.add_parser("paper", help="reproduce the paper's Table I and its three figures")
     pp.add_argument("--config", help="YAML config (default: configs/paper.yaml)")
     pp.add_argument("--runs", type=int, default=50, help="runs per row (default 50; the paper: 25)")
@@ -127,7 +128,7 @@ def _add_paper_parser(sub: Any) -> None:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from companion.replay import EstimatePoint, replay_tlog
+    from companion.study.replay import EstimatePoint, replay_tlog
 
     cfg = _load(args.config)
     next_line = [0.0]
@@ -167,7 +168,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _add_replay_parser(sub: Any) -> None:
-    """``companion replay``: a tlog through the endpoint, track and estimator (companion/replay.py)."""
+    """``companion replay``: a tlog through the endpoint, track and estimator (companion/study/replay.py)."""
     rp = sub.add_parser("replay", help="replay a tlog through the estimator (and planner)")
     rp.add_argument("log", help="the .tlog file")
     rp.add_argument("--config", help="YAML config (default: configs/default.yaml)")
@@ -178,19 +179,19 @@ def _add_replay_parser(sub: Any) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from companion.app_cli import cmd_run as run
+    from companion.cli.flight import cmd_run as run
 
     return run(args, _load(args.config))
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from companion.app_cli import cmd_demo as demo
+    from companion.cli.flight import cmd_demo as demo
 
     return demo(args, _load(args.config))
 
 
 def _add_app_parsers(sub: Any) -> None:
-    """``companion run`` and ``companion demo``: the MAVLink application (companion/app_cli.py)."""
+    """``companion run`` and ``companion demo``: the MAVLink application (companion/cli/flight.py)."""
     r = sub.add_parser("run", help="fly a mission on a real vehicle or SITL")
     r.add_argument("--config", required=True,
                    help="YAML config of the vehicle (start from configs/px4.yaml or configs/ardupilot.yaml); "

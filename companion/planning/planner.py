@@ -53,7 +53,7 @@ While the estimator reports a mirror ambiguity,
 D is the expected chi^2 between the two candidates' predicted measurements along the plan: the
 FIM about one candidate cannot see that a path along the line of symmetry tells them apart
 no better than standing still. On the first leg (only a range circle is known, see
-``companion.sim.exploration_point``) the leg flies straight on, and with the FIM term it also
+``companion.study.sim.exploration_point``) the leg flies straight on, and with the FIM term it also
 prices the chance of the first replan picking the wrong one of a mirror pair across the leg
 (L = :data:`MISIDENTIFY_COST`, D the pair's expected chi^2): a bend of about a decimetre (at
 sigma = 0.1 m) is then worth its cost, and the first replan mostly picks the right side of the leg.
@@ -71,10 +71,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from companion import bernstein, density, fim
-from companion.bernstein import FloatArray
 from companion.config import Config
-from companion.trajectory import Trajectory
+from companion.maths import bernstein, density, fim
+from companion.maths.bernstein import FloatArray
+from companion.maths.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
 

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from companion.paper import FigureRun
+    from companion.study.paper import FigureRun
 
 COLORS = {"fim": "tab:blue", "nofim": "darkturquoise"}
 LABELS = {"fim": "with FIM", "nofim": "w/o FIM"}

@@ -2,7 +2,7 @@
 
 Pure math (numpy, filterpy): no I/O, no asyncio, no MAVLink. The unknown is the beacon's
 horizontal position x = [north_m, east_m] on the ground (down = 0); the sensor's altitude comes
-with every measurement, so predictions use the slant range (see :mod:`companion.measurement`).
+with every measurement, so predictions use the slant range (see :mod:`companion.maths.measurement`).
 Residuals live in the measurement's own domain: metres for range input, dB for RSS input.
 
 Two forms, as in filterpy (STYLE 9): pure functions (:func:`innovation`, :func:`gauss_newton`,
@@ -68,7 +68,7 @@ from filterpy.kalman import update as kf_update
 from numpy.typing import ArrayLike, NDArray
 
 from companion.errors import InputError
-from companion.measurement import MeasurementKind, MeasurementModel, horizontal_range_from_slant
+from companion.maths.measurement import MeasurementKind, MeasurementModel, horizontal_range_from_slant
 
 __all__ = [
     "EkfEstimator",

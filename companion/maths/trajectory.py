@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion import bernstein
-from companion.bernstein import FloatArray
+from companion.maths import bernstein
+from companion.maths.bernstein import FloatArray
 
 
 @dataclass(frozen=True, slots=True)

@@ -23,11 +23,11 @@ from typing import Any
 
 import yaml
 
+from companion.app.mission import Mission, MissionResult, Status
+from companion.app.report import build_report, plot_mission, write_report
 from companion.config import Config, replace_path
 from companion.errors import CompanionError, ConfigError
-from companion.mission import Mission, MissionResult, Status
-from companion.planner import Planner
-from companion.report import build_report, plot_mission, write_report
+from companion.planning import Planner
 
 
 def apply_overrides(cfg: Config, sets: list[str]) -> Config:

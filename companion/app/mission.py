@@ -5,7 +5,7 @@ paired with the interpolated position at its arrival and fed to the estimator; e
 planner solves in a worker thread (``asyncio.to_thread``) from the predicted state at the time
 the new plan takes over; the streamer samples the current trajectory at "now" at a fixed rate
 and never waits on a solve; the supervisor task observes the vehicle and moves the state machine
-of :mod:`companion.supervisor`, acting on each state it enters.
+of :mod:`companion.app.supervisor`, acting on each state it enters.
 
 Mission time is seconds since the mission started (``clock() - epoch``); events are stamped by
 the link with the same clock, so measurements and positions pair on one time base. The clock is
@@ -55,10 +55,12 @@ from typing import Any
 
 import numpy as np
 
-from companion import sim as simcore
+from companion.app.recorder import JsonlLog, TlogWriter
+from companion.app.supervisor import Event, State, Supervisor, Transition
 from companion.config import Config, as_dict
 from companion.errors import CommandRejected, CommandTimeout, CompanionError, LinkLost, VehicleError
-from companion.estimator import Estimate, Measurement
+from companion.estimation import Estimate, Measurement
+from companion.maths.trajectory import Trajectory
 from companion.mavlink.autopilot import Autopilot, Flavour, autopilot_for
 from companion.mavlink.endpoint import Endpoint, result_name
 from companion.mavlink.events import (
@@ -76,11 +78,12 @@ from companion.mavlink.events import (
 )
 from companion.mavlink.link import Link, LinkState, Subscription
 from companion.mavlink.signing import spec_from_config
-from companion.planner import Planner, PlanResult, brake_trajectory
-from companion.recorder import JsonlLog, TlogWriter
-from companion.supervisor import Event, State, Supervisor, Transition
-from companion.tracking import TrackPoint, VehicleTrack
-from companion.trajectory import Trajectory
+from companion.planning import Planner, PlanResult, brake_trajectory
+from companion.search.history import DensityHistory
+from companion.search.models import make_estimator_from_config, measurement_model
+from companion.search.request import make_request
+from companion.search.termination import is_localized
+from companion.search.tracking import TrackPoint, VehicleTrack
 
 log = logging.getLogger(__name__)
 
@@ -158,9 +161,9 @@ class Mission:
         self.epoch = clock()
         self._signing = spec_from_config(cfg.link.signing)  # a bad key file stops start-up here
         self.planner = planner if planner is not None else Planner(cfg)  # built once, at start-up
-        self.model = simcore.measurement_model(cfg)
-        self.estimator = simcore.make_estimator_from_config(cfg, self.model)
-        self.history = simcore.DensityHistory(cfg, self.planner.domain_n, self.planner.domain_e)
+        self.model = measurement_model(cfg)
+        self.estimator = make_estimator_from_config(cfg, self.model)
+        self.history = DensityHistory(cfg, self.planner.domain_n, self.planner.domain_e)
         self.track = VehicleTrack(maxlen=4000)
         self.sup = Supervisor(on_change=self._on_transition)
         self.counters = MissionCounters()
@@ -536,7 +539,7 @@ class Mission:
         t_start = self.now() + mc.plan_lead_s
         pos, vel = self._state_at(t_start)
         previous = self._pending or self._traj
-        req = simcore.make_request(self.cfg, self.planner, t_start, self._clamp_ne(pos), vel, est, dens,
+        req = make_request(self.cfg, self.planner, t_start, self._clamp_ne(pos), vel, est, dens,
                                    self.altitude_m, previous)
         t0 = self.now()
         try:
@@ -858,7 +861,7 @@ class Mission:
                 self._failsafe("position", f"no vehicle position ({age})")
             return
         est = self.estimator.estimate()
-        if simcore.is_localized(self.cfg, est, np.array([last.north_m, last.east_m])):
+        if is_localized(self.cfg, est, np.array([last.north_m, last.east_m])):
             self._localized_at = t
             assert est is not None
             self._fire(Event.LOCALIZED, f"sigma {est.sigma_m:.2f} m")
@@ -949,7 +952,7 @@ class Mission:
         dens = self.history.density()
         t = self.now()
         pos, vel = self._state_at(t)
-        req = simcore.make_request(self.cfg, self.planner, t, self._clamp_ne(pos), vel, est, dens,
+        req = make_request(self.cfg, self.planner, t, self._clamp_ne(pos), vel, est, dens,
                                    self.altitude_m, None)
         req = dataclasses.replace(req, explore=True, sigma_est_m=0.0,
                                   estimate_ne_m=self._clamp_ne(np.array([est.north_m, est.east_m])))

@@ -52,13 +52,14 @@ from typing import Any
 
 import numpy as np
 
-from companion import density
-from companion.bernstein import FloatArray
-from companion.config import Config, load_config, replace_path
+from companion.config import Config, replace_path
+from companion.config.loader import load_config
+from companion.maths import density
+from companion.maths.bernstein import FloatArray
 
 log = logging.getLogger(__name__)
 
-PAPER_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "paper.yaml"
+PAPER_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "paper.yaml"
 
 SCENARIOS: tuple[str, ...] = ("A", "B")
 VARIANTS: tuple[str, ...] = ("nofim", "fim")
@@ -269,7 +270,7 @@ class RunExecutor:
         self._planners: dict[str, Any] = {}
 
     def planner(self, variant: str, cfg: Config) -> Any:
-        from companion.planner import Planner
+        from companion.planning import Planner
 
         p = self._planners.get(variant)
         if p is None:
@@ -278,7 +279,7 @@ class RunExecutor:
         return p
 
     def run(self, task: Task) -> tuple[RunRecord, RunTiming, FigureRun | None]:
-        from companion.sim import simulate
+        from companion.study.sim import simulate
 
         spec = task.spec
         cfg = run_config(self.variant_cfgs[task.variant], spec)
@@ -635,7 +636,7 @@ def write_outputs(outcome: PaperOutcome, out_dir: Path, *, config_path: str | No
     info_path.write_text(json.dumps(_json_clean(info), indent=2, allow_nan=False) + "\n", encoding="utf-8")
     written.append(info_path)
     if figures and len(outcome.figure_runs) == len(VARIANTS):
-        from companion.paper_figures import write_figures
+        from companion.study.figures import write_figures
 
         written.extend(write_figures(outcome.figure_runs, out_dir, outcome.area_ne_m))
     return written

@@ -25,7 +25,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from companion.bernstein import FloatArray
+from companion.maths.bernstein import FloatArray
 
 Kind = Literal["range", "rss"]
 

@@ -15,8 +15,8 @@ from collections.abc import Callable
 import numpy as np
 
 from companion.config import Config
-from companion.planner import Planner, PlanRequest, PlanResult
-from companion.sim import simulate
+from companion.planning import Planner, PlanRequest, PlanResult
+from companion.study.sim import simulate
 
 log = logging.getLogger(__name__)
 

@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from companion.app.mission import MissionResult
 from companion.config import Config
-from companion.mission import MissionResult
 
 
 def _stats_ms(values_s: list[float]) -> dict[str, float] | None:

@@ -1,0 +1,1 @@
+"""The ``companion`` command line (``main``) and its flight commands (``flight``: run, demo)."""

@@ -1,0 +1,1 @@
+"""Offline work: the closed-loop simulation, log replay, benchmarks and the paper's batch."""
