@@ -20,6 +20,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, Union, get_args, get_origin
 
+from companion.config.connection import parse_url
 from companion.errors import ConfigError
 
 
@@ -212,8 +213,6 @@ class LinkConfig:
     signing: SigningConfig = field(default_factory=SigningConfig)
 
     def _check(self) -> list[tuple[str, str]]:
-        from companion.mavlink.transport import parse_url
-
         try:
             parse_url(self.url)
         except ValueError as exc:

@@ -1,7 +1,8 @@
 """Thin asyncio byte movers between a socket (or serial port) and the endpoint.
 
 After websockets' ``asyncio/connection.py``: a transport calls ``on_bytes(data)`` for what arrives
-and ``send(data)`` writes; it knows nothing of MAVLink. Connection strings follow pymavlink's forms:
+and ``send(data)`` writes; it knows nothing of MAVLink. The connection strings are parsed by
+:mod:`companion.config.connection`; how each kind behaves:
 
 - ``udpin:HOST:PORT`` (``udp:`` too): listen; reply to the address of the last datagram received
   until the link says a datagram carried the autopilot's HEARTBEAT (:meth:`Transport.follow_sender`);
@@ -24,85 +25,14 @@ import contextlib
 import logging
 import socket
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any, Literal, Protocol, cast
+from typing import Any, Protocol, cast
 
+from companion.config.connection import TransportSpec, parse_url
 from companion.errors import InputError
 
 log = logging.getLogger(__name__)
 
-Kind = Literal["udpin", "udpout", "tcp", "tcpin", "serial"]
 BytesHandler = Callable[[bytes], None]
-DEFAULT_BAUD = 57600
-_SCHEMES: dict[str, Kind] = {
-    "udp": "udpin", "udpin": "udpin", "udpout": "udpout", "tcp": "tcp", "tcpin": "tcpin",
-    "serial": "serial",
-}  # fmt: skip
-
-
-@dataclass(frozen=True, slots=True)
-class TransportSpec:
-    """A parsed connection string: ``host``/``port`` for sockets, ``device``/``baudrate`` for serial."""
-
-    kind: Kind
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baudrate: int = 0
-
-
-def _host_port(rest: str, url: str, *, listening: bool) -> tuple[str, int]:
-    if rest.startswith("["):
-        host, sep, port_text = rest[1:].partition("]:")
-        if not sep:
-            raise InputError(f"{url!r}: an IPv6 host needs the form [ADDR]:PORT")
-    else:
-        host, sep, port_text = rest.rpartition(":")
-        if not sep:
-            raise InputError(f"{url!r}: expected HOST:PORT after the scheme")
-    if not host:
-        raise InputError(f"{url!r}: missing host")
-    if not port_text.isdigit():
-        raise InputError(f"{url!r}: port must be a number, got {port_text!r}")
-    port = int(port_text)
-    low = 0 if listening else 1  # port 0 = pick a free port, only meaningful when listening
-    if not low <= port <= 65535:
-        raise InputError(f"{url!r}: port must be in {low}..65535, got {port}")
-    return host, port
-
-
-def _baud(text: str, url: str) -> int:
-    if not text.isdigit() or int(text) <= 0:
-        raise InputError(f"{url!r}: baud rate must be a positive integer, got {text!r}")
-    return int(text)
-
-
-def parse_url(url: str) -> TransportSpec:
-    """Parse a pymavlink-style connection string (see module docstring); InputError if invalid."""
-    url = url.strip()
-    if not url:
-        raise InputError("empty connection string")
-    scheme, sep, rest = url.partition(":")
-    kind = _SCHEMES.get(scheme.lower()) if sep else None
-    if kind == "serial":
-        device, sep2, baud = rest.rpartition(":")
-        if not sep2:
-            device, baud = rest, str(DEFAULT_BAUD)
-        if not device:
-            raise InputError(f"{url!r}: missing serial device")
-        return TransportSpec(kind="serial", device=device, baudrate=_baud(baud, url))
-    if kind is not None:
-        host, port = _host_port(rest, url, listening=kind in ("udpin", "tcpin"))
-        return TransportSpec(kind=kind, host=host, port=port)
-    if url.startswith(("/", "COM", "com")):
-        device, sep2, baud = url.partition(",")
-        return TransportSpec(
-            kind="serial", device=device, baudrate=_baud(baud, url) if sep2 else DEFAULT_BAUD
-        )
-    raise InputError(
-        f"{url!r}: unknown connection string; expected udpin:, udpout:, tcp:, tcpin:, serial: "
-        "or a device path such as /dev/ttyAMA0,921600"
-    )
 
 
 class Transport(Protocol):
