@@ -82,7 +82,7 @@ async def test_positions_of_another_system_never_reach_the_track(tmp_path: Path)
     fake = FakeAutopilot(armed=True, custom_mode=PX4_OFFBOARD)
     other = mavlink.MAVLink(None, srcSystem=2, srcComponent=1)  # a second vehicle on the router
     async with connected(fake) as link:
-        m._link = link
+        m.link = link
         task = asyncio.create_task(m._ingest_positions(link))
         try:
             for k in range(20):
@@ -112,7 +112,7 @@ async def test_a_wall_clock_step_does_not_drop_positions(tmp_path: Path) -> None
                 wall_clock=lambda: time.time() + step[0])
     fake = FakeAutopilot(armed=True, custom_mode=PX4_OFFBOARD)
     async with connected(fake, clock=m.clock) as link:
-        m._link = link
+        m.link = link
         task = asyncio.create_task(m._ingest_positions(link))
         try:
             for k in range(40):
@@ -133,28 +133,28 @@ async def test_the_pilot_wins_during_the_final_move(tmp_path: Path) -> None:
     m = _mission(tmp_path, _SlowMove, **{"mission.on_localized": "hover", "mission.action_timeout_s": 2.0})
     fake = FakeAutopilot(armed=True, custom_mode=PX4_OFFBOARD)
     async with connected(fake) as link:
-        m._link = link
+        m.link = link
         ap = autopilot_for(link, "px4", command_timeout_s=0.3)
-        m._ap = ap
+        m.ap = ap
         for k in range(12):  # an estimate near (1, 0) to move over
             n, e = 5.0 * np.cos(k), 5.0 * np.sin(k)
             rng = float(np.sqrt((n - 1.0) ** 2 + e**2 + 100.0))
             m.estimator.update(Measurement(time_s=float(k), sensor_north_m=n, sensor_east_m=e,
                                            sensor_down_m=-10.0, value=rng, kind="range"))
         m.track.add(TrackPoint(m.now(), 0.0, 0.0, -10.0))
-        m._streaming = True
         m.sup.state = State.LOCALIZED
-        action = asyncio.create_task(m._do_action(ap, "hover", "localized"))
+        action = asyncio.create_task(m.phases.final_action(ap, "hover"))
         await asyncio.sleep(0.3)
-        assert not action.done() and m._streaming  # flying the last metre
+        assert not action.done() and m.streams_now()  # flying the last metre
         fake.custom_mode = PX4_POSCTL  # the pilot takes the vehicle
         switched = len(fake.received)
         async with asyncio.timeout(WAIT_S):
             await action
         await asyncio.sleep(0.3)
+        assert not m.streams_now()
+        m.sup.step(m.facts())  # the supervisor ends the action as the pilot's
     commands = [msg for msg in fake.received[switched:] if msg.get_type() in ("COMMAND_LONG", "SET_MODE")]
     assert commands == [], [(c.get_type(), getattr(c, "command", None)) for c in commands]
-    assert not m._streaming
     assert m.sup.state is State.DONE and m.counters.overrides == 1
 
 
@@ -167,17 +167,15 @@ def _outside(m: Mission) -> None:
 
 async def _hand_over_outside(m: Mission, link: Link, state: State) -> None:
     ap = autopilot_for(link, "px4", command_timeout_s=0.3)
-    m._ap = ap
+    m.ap = ap
     m.track.add(TrackPoint(m.now() - 1.0, 0.0, 0.0, -10.0))  # inside a second ago, holding there
-    m._hold_here()
-    m._streaming = True
+    m.commanded.hold_here()
     _outside(m)
-    m.sup.state = state
+    m.sup.state, m.sup.entered_s = state, m.now()
     async with asyncio.timeout(WAIT_S):
-        if state is State.WAIT_HANDOVER:
-            await m._do_wait_handover(ap)
-        else:
-            await m._do_engage(ap)
+        if state is State.ENGAGING:
+            await m.phases.engage(ap, offered=True)
+        await m.decide_until_done()
 
 
 @pytest.mark.parametrize("state", [State.WAIT_HANDOVER, State.ENGAGING])
@@ -186,10 +184,10 @@ async def test_no_handover_and_no_engagement_outside_the_area(tmp_path: Path, st
     m = _mission(tmp_path, **{"mission.handover_timeout_s": 0.5})
     fake = FakeAutopilot(armed=True, custom_mode=PX4_OFFBOARD)  # armed, airborne, in our mode
     async with connected(fake) as link:
-        m._link = link
+        m.link = link
         await _hand_over_outside(m, link, state)
+        assert not m.streams_now() and m.commanded.current is None  # no step to the edge, nor the old hold
     assert m.sup.state is State.DONE
-    assert not m._streaming and m._traj is None  # no setpoint towards the area's edge, nor the old hold
     assert "outside the search area" in m._reason or state is State.WAIT_HANDOVER
     assert not any(msg.get_type() == "COMMAND_LONG" for msg in fake.received)
 
@@ -200,7 +198,7 @@ async def _origin_seen(tmp_path: Path, autopilot: int, flavour: str,
     fake = FakeAutopilot(autopilot=autopilot)
     fake.extra_outgoing = messages
     async with connected(fake) as link:
-        m._link = link
+        m.link = link
         ap = autopilot_for(link, flavour)
         await _until(lambda: link.latest(HomePosition) is not None)
         if any(msg.get_type() == "GPS_GLOBAL_ORIGIN" for msg in messages):
@@ -249,11 +247,10 @@ async def test_the_final_action_streams_until_the_autopilot_accepts_the_mode(tmp
                          replies={mavlink.MAV_CMD_DO_SET_MODE: [None] * 20})  # answers when told to
     gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     async with connected(fake) as link:
-        m._link = link
+        m.link = link
         ap = autopilot_for(link, "px4", command_timeout_s=0.2)
-        m._ap = ap
-        m._streaming = True
-        final = asyncio.create_task(m._finish(ap, "hover"))
+        m.ap = ap
+        final = asyncio.create_task(m.phases.hand_back(ap, "hover"))
         try:
             await fake.wait_received("COMMAND_LONG")
             _send_as(fake, gcs, gcs.command_ack_encode(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 1, 191))
@@ -261,9 +258,9 @@ async def test_the_final_action_streams_until_the_autopilot_accepts_the_mode(tmp
             # the autopilot accepting a ground station's mode command, addressed to it
             fake.send(fake.mav.command_ack_encode(mavlink.MAV_CMD_DO_SET_MODE, 0, 0, 0, 255, 190))
             await asyncio.sleep(0.3)
-            assert m._streaming and not final.done()
+            assert m.streams_now() and not final.done()
             fake.send(fake.mav.command_ack_encode(mavlink.MAV_CMD_DO_SET_MODE, 0, 0, 0, 1, 191))
-            await _until(lambda: not m._streaming, 1.0)
+            await _until(lambda: not m.streams_now(), 1.0)
             assert not final.done()  # stopped by the ACK, not by the end of the action
         finally:
             final.cancel()

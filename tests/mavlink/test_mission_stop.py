@@ -48,10 +48,9 @@ async def _mission_in(tmp_path: Path, fake: FakeAutopilot, scene: Scene,
     async def supervise(link: Link) -> None:
         await link.wait_link_up(5.0)
         ap = autopilot_for(link, "px4", command_timeout_s=0.3)
-        m._ap = ap
+        m.ap = ap
         m.track.add(TrackPoint(m.now(), 0.0, 0.0, -10.0))
-        m._hold_here()
-        m._streaming = True
+        m.commanded.hold_here()
         reached.set()
         await scene(m, link, ap)
         await asyncio.sleep(100)
@@ -122,7 +121,7 @@ async def test_a_stop_during_the_final_action_carries_it_out(tmp_path: Path) -> 
     async def landing(m: Mission, link: Link, ap: Autopilot) -> None:
         m.sup.state = State.LOCALIZED
         fake.replies[mavlink.MAV_CMD_DO_SET_MODE] = [None]  # the first LAND is lost
-        await m._finish(ap, "land")
+        await m.phases.hand_back(ap, "land")
 
     res, _, modes = await _stopped_when(tmp_path, fake, landing, lambda: _command_sent(fake),
                                         **{"mission.action_timeout_s": 5.0})
@@ -139,7 +138,7 @@ async def test_a_stop_while_engaging_waits_for_the_mode_then_hands_back(tmp_path
 
     async def engaging(m: Mission, link: Link, ap: Autopilot) -> None:
         m.sup.state = State.ENGAGING
-        await m._do_engage(ap)
+        await m.phases.engage(ap, offered=True)
 
     # stopped once DO_SET_MODE OFFBOARD went out (and was accepted at once)
     _, setpoints, modes = await _stopped_when(tmp_path, fake, engaging, lambda: _command_sent(fake),
@@ -155,7 +154,7 @@ async def test_a_stop_while_engaging_a_vehicle_the_pilot_keeps_sends_no_mode(tmp
 
     async def engaging(m: Mission, link: Link, ap: Autopilot) -> None:
         m.sup.state = State.ENGAGING
-        await m._do_engage(ap)
+        await m.phases.engage(ap, offered=True)
 
     _, _, modes = await _stopped_when(tmp_path, fake, engaging, lambda: _command_sent(fake),
                                       **{"mission.prestream_s": 1.0})
