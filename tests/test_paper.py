@@ -1,4 +1,4 @@
-"""``companion paper``: the lower bound, the seeding, the statistics, the files, the figures.
+"""``companion paper``: the lower bound, the seeding, the pool, the statistics, the files, the figures.
 
 The batch tests fly 2 runs per row with t_max cut to 25 s, once in-process (workers=1) and
 once on a 2-process pool, and require byte-identical results.
@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import operator
 from pathlib import Path
 
 import pytest
@@ -18,6 +19,7 @@ import companion.cli.main as cli
 from companion.config import Config, as_dict, replace_path
 from companion.config.loader import load_config
 from companion.study import paper
+from companion.study.pool import run_tasks
 
 SHORT_T_MAX_S = 25.0
 RUNS = 2
@@ -147,6 +149,29 @@ def test_summarize_hand_computed() -> None:
 def test_summarize_needs_runs() -> None:
     with pytest.raises(ValueError):
         paper.summarize([])
+
+
+# ------------------------------------------------------------------------------ the pool
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_pool_returns_results_in_task_order(workers: int) -> None:
+    tasks = list(range(12))
+    seen: list[int] = []
+    out = run_tasks(tasks, operator.neg, workers=workers, start_order=lambda t: -t, on_result=seen.append)
+    assert out == [-t for t in tasks]  # task order, though the pool starts the last task first
+    assert sorted(seen) == sorted(out)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_pool_propagates_a_task_error(workers: int) -> None:
+    with pytest.raises(ValueError, match="math domain error"):
+        run_tasks([4.0, -1.0, 9.0], math.sqrt, workers=workers)
+
+
+def test_pool_rejects_bad_workers() -> None:
+    with pytest.raises(ValueError, match="workers"):
+        run_tasks([1], operator.neg, workers=0)
 
 
 # ------------------------------------------------------------------------------ the batch
