@@ -11,17 +11,36 @@ nothing and no math module ever pulls matplotlib in.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 if TYPE_CHECKING:
-    from companion.study.paper import FigureRun
+    from companion.maths.bernstein import FloatArray
+    from companion.maths.density import Density2D
 
 COLORS = {"fim": "tab:blue", "nofim": "darkturquoise"}
 LABELS = {"fim": "with FIM", "nofim": "w/o FIM"}
 FIGURE_FILES = ("fig1_path.png", "fig2_error.png", "fig3_cdf_pdf.png")
+
+
+@dataclass(frozen=True, slots=True)
+class FigureRun:
+    """What the figures draw of one run: its outcome and its time series."""
+
+    variant: str  # "fim" or "nofim": the colour and the label
+    target_ne_m: tuple[float, float]
+    sigma_m: float
+    localized: bool
+    t_f_s: float
+    times_s: FloatArray
+    path_ne_m: FloatArray  # (n, 2), one row per time
+    estimates_ne_m: FloatArray  # (n, 2), NaN rows before the first estimate
+    errors_m: FloatArray
+    last_density: Density2D | None  # the density of the last replan (Fig. 3)
+    last_replan_s: float
 
 
 def _pyplot() -> Any:

@@ -54,8 +54,7 @@ import numpy as np
 
 from companion.config import Config, replace_path
 from companion.config.loader import load_config
-from companion.maths import density
-from companion.maths.bernstein import FloatArray
+from companion.study.figures import FigureRun
 
 log = logging.getLogger(__name__)
 
@@ -232,23 +231,6 @@ class RunTiming:
     index: int
     wall_s: float
     solve_times_s: tuple[float, ...]
-
-
-@dataclass(frozen=True, slots=True)
-class FigureRun:
-    """The arrays a figure needs from one run (only the figure pair carries them)."""
-
-    variant: str
-    target_ne_m: tuple[float, float]
-    sigma_m: float
-    localized: bool
-    t_f_s: float
-    times_s: FloatArray
-    path_ne_m: FloatArray
-    estimates_ne_m: FloatArray
-    errors_m: FloatArray
-    last_density: density.Density2D | None
-    last_replan_s: float
 
 
 @dataclass(frozen=True, slots=True)
