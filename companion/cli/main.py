@@ -115,7 +115,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
 
 
 def _add_paper_parser(sub: Any) -> None:
-    """``companion paper``: the paper's Table I and figures (see companion/study/paper.py)."""
+    """``companion paper``: the paper's Table I and figures (see companion/study/paper/)."""
     pp = sub.add_parser("paper", help="reproduce the paper's Table I and its three figures")
     pp.add_argument("--config", help="YAML config (default: configs/paper.yaml)")
     pp.add_argument("--runs", type=int, default=50, help="runs per row (default 50; the paper: 25)")

@@ -1,0 +1,175 @@
+"""The statistics of a batch, the claims they are checked against, and Table I as text.
+
+Per row (:func:`summarize`): ``mean_tf_s`` averages t_f over *all* runs, a run that is not
+localized counting as t_max (so it is a lower bound on the true mean if some runs fail;
+``localized`` says how many did not). ``eloc20`` is the estimate's error at t = 20 s, or its
+final error if the mission ended before 20 s. ``mean_bound_s`` is the mean of
+:func:`~companion.study.paper.design.lower_bound_s`, an omniscient straight-line bound on t_f.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from companion.study.paper.design import SCENARIOS, VARIANTS
+from companion.study.paper.records import PaperOutcome, RunRecord
+
+OUTLIER_M = 5.0
+"""An e_loc(20 s) above this counts as a 20-second outlier (typically the mirror branch)."""
+
+
+@dataclass(frozen=True, slots=True)
+class PaperRow:
+    """One row of the paper's Table I, as printed there."""
+
+    sigma: str
+    tf_s: float
+    eloc_tf: str
+    eloc20_m: float
+
+
+PAPER_TABLE: dict[tuple[str, str], PaperRow] = {
+    ("A", "nofim"): PaperRow("0.1", 237.0, "<1", 21.7),
+    ("A", "fim"): PaperRow("0.1", 197.0, "<1", 2.7),
+    ("B", "nofim"): PaperRow("U(0,1)", 286.8, "<1", 57.8),
+    ("B", "fim"): PaperRow("U(0,1)", 212.7, "<1", 4.9),
+}
+"""Tabasso & Cichella, Table I (25 runs per row). Printed beside ours, never used as ours."""
+
+RESULT_KEYS: tuple[str, ...] = (
+    "runs", "localized", "mean_tf_s", "median_tf_s", "mean_eloc_tf_m", "mean_eloc20_m",
+    "median_eloc20_m", "eloc20_over_5m", "mean_bound_s",
+)
+"""The keys every row of ``results.json`` has (more follow them, see :func:`summarize`)."""
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def summarize(records: Iterable[RunRecord]) -> dict[str, Any]:
+    """The statistics of one row (see the module docstring for what each averages)."""
+    recs = list(records)
+    if not recs:
+        raise ValueError("no runs to summarize")
+    tf = np.array([r.t_f_s for r in recs])
+    loc = np.array([r.localized for r in recs])
+    etf = np.array([r.eloc_tf_m for r in recs])
+    e20 = np.array([r.eloc20_m for r in recs])
+    bound = np.array([r.bound_s for r in recs])
+    mean_tf = float(np.mean(tf))
+    mean_bound = float(np.mean(bound))
+    row: dict[str, Any] = {
+        "runs": len(recs),
+        "localized": int(np.sum(loc)),
+        "mean_tf_s": mean_tf,
+        "median_tf_s": float(np.median(tf)),
+        "mean_eloc_tf_m": _finite_or_none(float(np.mean(etf))),
+        "mean_eloc20_m": _finite_or_none(float(np.mean(e20))),
+        "median_eloc20_m": _finite_or_none(float(np.median(e20))),
+        "eloc20_over_5m": int(np.sum(e20 > OUTLIER_M)),
+        "mean_bound_s": mean_bound,
+        "ratio_mean_tf_over_bound": _finite_or_none(mean_tf / mean_bound) if mean_bound > 0 else None,
+        "mean_tf_localized_s": _finite_or_none(float(np.mean(tf[loc]))) if loc.any() else None,
+        "max_tf_s": float(np.max(tf)),
+        "median_eloc_tf_m": _finite_or_none(float(np.median(etf))),
+        "max_eloc_tf_m": _finite_or_none(float(np.max(etf))),
+        "max_eloc20_m": _finite_or_none(float(np.max(e20))),
+        "replans": int(sum(r.replans for r in recs)),
+        "planner_failures": int(sum(r.planner_failures for r in recs)),
+        "errors": int(sum(bool(r.error) for r in recs)),
+        "not_localized_runs": [r.index for r in recs if not r.localized],
+        "eloc20_over_5m_runs": [r.index for r in recs if r.eloc20_m > OUTLIER_M],
+    }
+    return row
+
+
+def summarize_all(records: Iterable[RunRecord]) -> dict[str, dict[str, dict[str, Any]]]:
+    """``{"A": {"fim": row, "nofim": row}, "B": {...}}`` for the scenarios and rows present."""
+    recs = list(records)
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for s in SCENARIOS:
+        for v in ("fim", "nofim"):
+            rows = [r for r in recs if r.scenario == s and r.variant == v]
+            if rows:
+                out.setdefault(s, {})[v] = summarize(rows)
+    return out
+
+
+def check_claims(results: dict[str, dict[str, dict[str, Any]]]) -> list[tuple[str, bool]]:
+    """What the default planner must show in the numbers, each claim with its verdict.
+
+    The thresholds are the default planner's; ``--faithful`` (the paper's cost as written) is
+    not held to them.
+    """
+    a, b = results["A"], results["B"]
+
+    def le(x: Any, limit: float) -> bool:
+        return x is not None and float(x) <= limit
+
+    return [
+        (f"A with FIM: every run localized ({a['fim']['localized']}/{a['fim']['runs']})",
+         a["fim"]["localized"] == a["fim"]["runs"]),
+        (f"A with FIM: mean t_f <= 40 s ({a['fim']['mean_tf_s']:.1f} s)", le(a["fim"]["mean_tf_s"], 40.0)),
+        (f"A with FIM: median e_loc(20 s) <= 0.3 m ({_fmt(a['fim']['median_eloc20_m'], 3)} m)",
+         le(a["fim"]["median_eloc20_m"], 0.3)),
+        (f"A with FIM: at most 2 in 50 runs with e_loc(20 s) > 5 m ({a['fim']['eloc20_over_5m']} in "
+         f"{a['fim']['runs']})", a["fim"]["eloc20_over_5m"] <= 2 * a["fim"]["runs"] / 50),
+        (f"B with FIM: every run localized ({b['fim']['localized']}/{b['fim']['runs']})",
+         b["fim"]["localized"] == b["fim"]["runs"]),
+        (f"B with FIM: mean t_f <= 50 s ({b['fim']['mean_tf_s']:.1f} s)", le(b["fim"]["mean_tf_s"], 50.0)),
+        (f"B with FIM: mean e_loc(20 s) <= 2 m ({_fmt(b['fim']['mean_eloc20_m'], 2)} m)",
+         le(b["fim"]["mean_eloc20_m"], 2.0)),
+        *[(f"{s}: with FIM beats without on mean t_f ({results[s]['fim']['mean_tf_s']:.1f} s vs "
+           f"{results[s]['nofim']['mean_tf_s']:.1f} s)",
+           results[s]["fim"]["mean_tf_s"] < results[s]["nofim"]["mean_tf_s"]) for s in SCENARIOS],
+        *[(f"{s}: with FIM beats without on e_loc(20 s) > 5 m outliers "
+           f"({results[s]['fim']['eloc20_over_5m']} vs {results[s]['nofim']['eloc20_over_5m']})",
+           results[s]["fim"]["eloc20_over_5m"] < results[s]["nofim"]["eloc20_over_5m"]) for s in SCENARIOS],
+    ]
+
+
+def _fmt(x: Any, digits: int = 1) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{digits}f}"
+
+
+def format_table(outcome: PaperOutcome) -> str:
+    """Table I with ours beside the paper's (paper values in brackets)."""
+    mode = "the paper's cost as written (--faithful)" if outcome.faithful else "default planner"
+    head = (f"Table I, measured: {outcome.runs} runs per row, seed {outcome.seed}, {mode}. "
+            f"[paper, 25 runs per row]")
+    cols = ("sim", "sigma [m]", "localized", "mean t_f [s]", "median t_f", "e_loc(t_f) [m]",
+            "mean e_loc(20) [m]", "median e_loc(20)", "e_loc(20)>5m", "bound [s]", "t_f/bound")
+    lines: list[list[str]] = [list(cols)]
+    for s in SCENARIOS:
+        for v in VARIANTS:
+            row = outcome.results.get(s, {}).get(v)
+            if row is None:
+                continue
+            p = PAPER_TABLE[(s, v)]
+            ratio = row["ratio_mean_tf_over_bound"]
+            lines.append([
+                f"{s} {'with FIM' if v == 'fim' else 'w/o FIM'}", p.sigma,
+                f"{row['localized']}/{row['runs']}",
+                f"{row['mean_tf_s']:.1f} [{p.tf_s:g}]", f"{row['median_tf_s']:.1f}",
+                f"{_fmt(row['mean_eloc_tf_m'], 2)} [{p.eloc_tf}]",
+                f"{_fmt(row['mean_eloc20_m'], 2)} [{p.eloc20_m:g}]", _fmt(row["median_eloc20_m"], 2),
+                f"{row['eloc20_over_5m']}", f"{row['mean_bound_s']:.1f}", _fmt(ratio, 2),
+            ])
+    widths = [max(len(r[i]) for r in lines) for i in range(len(cols))]
+    text = [head]
+    for k, r in enumerate(lines):
+        text.append("  ".join(c.ljust(w) if i < 3 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths,
+                                                                                                  strict=True))))
+        if k == 0:
+            text.append("  ".join("-" * w for w in widths))
+    text.append("t_f of a run that is not localized counts as t_max; e_loc(20) is the error at t = 20 s "
+                "(or at t_f if earlier);")
+    text.append("bound = mean omniscient lower bound (straight line to the true target from rest at "
+                "v_max, a_max, minus r_t).")
+    return "\n".join(text)
