@@ -41,38 +41,29 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from companion.app.observer import Observer
 from companion.app.phases import Outcomes, Phases
 from companion.app.recorder import JsonlLog, TlogWriter
 from companion.app.replanner import Replanner
 from companion.app.result import MissionCounters, MissionResult, Status
 from companion.app.setpoints import Commanded
 from companion.app.supervisor import (
-    HANDS_BACK,
-    Cause,
     Event,
     Facts,
     Limits,
     State,
     Supervisor,
     Transition,
-    vehicle_lost,
 )
 from companion.config import Config, as_dict
 from companion.errors import CommandRejected, CommandTimeout, CompanionError, LinkLost, VehicleError
 from companion.estimation import Estimate, Measurement
-from companion.mavlink.autopilot import Autopilot, Flavour, autopilot_for
+from companion.mavlink.autopilot import Autopilot, autopilot_for
 from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.events import (
-    BatteryStatus,
     BeaconInputSpec,
     BeaconMeasurement,
     Direction,
-    ExtendedSysState,
-    GpsGlobalOrigin,
-    HomePosition,
-    LandedState,
     LocalPosition,
 )
 from companion.mavlink.link import Link, LinkState
@@ -81,7 +72,6 @@ from companion.planning import Planner, PlanRequest
 from companion.search.history import DensityHistory
 from companion.search.models import make_estimator_from_config, measurement_model
 from companion.search.request import make_request
-from companion.search.termination import is_localized
 from companion.search.tracking import TrackPoint, VehicleTrack
 
 __all__ = ["Mission", "MissionCounters", "MissionResult", "Status"]
@@ -94,6 +84,7 @@ MAV_SEVERITY_INFO = 6
 POSITION_STALE_S = 1.0  # no LOCAL_POSITION_NED for this long while searching: position failsafe
 REBOOT_BACKSTEP_S = 1.0  # time_boot_ms going back by more than this: the autopilot rebooted
 TICK_S = 0.1  # how often the supervisor decides
+OFF_GROUND_M = 1.0  # above this height (and in the air, or armed) the vehicle has left the ground
 TAKEOFF_TIMEOUT_S = 60.0
 REQUEST_PERIOD_S = 1.0  # a message the mission waits for is asked for at most this often
 ENGAGE_HEARTBEAT_WAIT_S = 1.5
@@ -131,25 +122,21 @@ class Mission:
         self.commanded = Commanded(cfg, self.track, self.now, self.altitude_m)
         self.replanner = Replanner(self)
         self.phases = Phases(self)
+        self.observe = Observer(self)
         self.outcomes = Outcomes()
         self.link: Link | None = None
         self.ap: Autopilot | None = None
         self.engaged_once = False
-        self._localized_at: float | None = None
-        self._last_meas_t: float | None = None
+        self.localized_at: float | None = None
+        self.last_meas_t: float | None = None
         self._streaming = False  # what the stream last did (the heartbeat's health gate)
         self._last_stream_tick: float | None = None
         self._path: list[tuple[float, float, float]] = []
         self._estimates: list[tuple[float, float, float, float]] = []
-        self._origin: tuple[float, float, float] | None = None
+        self.origin: tuple[float, float, float] | None = None
         self._reason = ""
         self._jlog: JsonlLog | None = None
         self._last_boot_s: float | None = None
-        self._lost_reason = "the pilot took the vehicle"  # why OVERRIDDEN: the pilot, or a disarm
-        self._lost_disarmed = False
-        self._offered = False  # a hover is streamed for the pilot's handover
-        self._outside_warned: str | None = None
-        self._requested: dict[str, float] = {}
         self.stop_request: str | None = None  # why the mission is being stopped, if it is
         self._ended = False  # the mission ran to its end (the link may still be closing)
 
@@ -254,6 +241,9 @@ class Mission:
         if self.stop_request is None and not self._ended:  # a stop after the end changes nothing
             self.stop_request = why
 
+    def _ours(self) -> bool:
+        return self.observe.vehicle_lost() is None and self.observe.in_our_mode()
+
     def _stopped(self) -> None:
         why = self.stop_request or "cancelled"
         self.sup.release()
@@ -274,9 +264,8 @@ class Mission:
             streamer = asyncio.create_task(self._streamer(link), name="final streamer")
             try:
                 if self.sup.state is State.ENGAGING:  # our mode may be accepted, not yet in a HEARTBEAT
-                    await self.wait_for(lambda: self.vehicle_lost() is None and self._in_our_mode(),
-                                        ENGAGE_HEARTBEAT_WAIT_S)
-                if self.vehicle_lost() is None and self._in_our_mode():
+                    await self.wait_for(self._ours, ENGAGE_HEARTBEAT_WAIT_S)
+                if self._ours():
                     why, action = self.stop_request or "cancelled", owed or "hover"
                     log.warning("stopping (%s): handing the vehicle back (%s)", why, action)
                     self.statustext(f"stopping ({why}): {action}", MAV_SEVERITY_WARNING)
@@ -333,7 +322,7 @@ class Mission:
         res = self.estimator.update(meas)
         if res.accepted:
             c.accepted += 1
-            self._last_meas_t = t
+            self.last_meas_t = t
         else:
             c.rejected += 1
         est = self.estimator.estimate()
@@ -364,7 +353,7 @@ class Mission:
                 next_tick = loop.time()
                 delay = 0.0
             await asyncio.sleep(max(delay, 0.0))
-            self._streaming = self.sup.streams(self._stream_facts(link))
+            self._streaming = self.sup.streams(self.observe.stream_facts(link))
             if not self._streaming:
                 continue
             self._last_stream_tick = self.now()
@@ -376,99 +365,9 @@ class Mission:
 
     # ------------------------------------------------------------------ what the mission observes
 
-    def _heartbeat_facts(self, link: Link) -> dict[str, Any]:
-        hb = link.autopilot
-        ap = self.ap
-        if hb is None or ap is None:
-            return {}
-        return {"armed": hb.armed, "our_mode": ap.is_companion_mode(hb), "mode_name": ap.mode_name(hb) or ""}
-
-    def _stream_facts(self, link: Link) -> Facts:
-        """The facts the stream's rule needs, cheap enough for every setpoint."""
-        return Facts(time_s=self.now(), link_up=link.state is LinkState.UP, airborne=self.airborne(),
-                     outside_area=self.outside_area(), **self._heartbeat_facts(link))
-
-    def vehicle_lost(self) -> str | None:
-        """Why the vehicle is no longer ours (disarmed, or out of our mode), or None."""
-        link = self.link
-        if link is None:
-            return None
-        f = self._heartbeat_facts(link)
-        return vehicle_lost(f["armed"], f["our_mode"], f["mode_name"]) if f else None
-
-    def _in_our_mode(self) -> bool:
-        return bool(self.link is not None and self._heartbeat_facts(self.link).get("our_mode"))
-
-    def airborne(self) -> bool:
-        last = self.track.last
-        ext = self.link.latest(ExtendedSysState) if self.link is not None else None
-        high = last is not None and -last.down_m >= 0.8 * self.altitude_m
-        return high or (ext is not None and ext.landed_state is LandedState.IN_AIR and last is not None
-                        and -last.down_m > 1.0)
-
-    def climbing(self) -> bool:
-        """Armed and more than 1 m up (the takeoff under way)."""
-        hb = self.link.autopilot if self.link is not None else None
-        last = self.track.last
-        return hb is not None and hb.armed and last is not None and -last.down_m > 1.0
-
-    def outside_area(self) -> str:
-        """Why the vehicle may not be handed to the planner here: more than the geofence margin
-        outside the search area (the first setpoint would jump to the area's edge); "" if not."""
-        last = self.track.last
-        mc = self.cfg.mission
-        if last is None or self.cfg.area.contains(last.north_m, last.east_m, mc.geofence_margin_m):
-            return ""
-        return (f"the vehicle is at N {last.north_m:.1f} m, E {last.east_m:.1f} m, outside the search "
-                f"area (+{mc.geofence_margin_m:g} m)")
-
     def streams_now(self) -> bool:
         """Whether the stream sends setpoints at this instant (the supervisor's rule)."""
-        return self.link is not None and self.sup.streams(self._stream_facts(self.link))
-
-    def facts(self) -> Facts:
-        """Everything the supervisor decides from, observed now."""
-        link, ap = self.link, self.ap
-        assert link is not None and ap is not None
-        t = self.now()
-        st = self.sup.state
-        last = self.track.last
-        hb = link.autopilot
-        f: dict[str, Any] = {"time_s": t, "link_up": link.state is LinkState.UP,
-                             "link_lost": link.state is LinkState.LOST, "airborne": self.airborne(),
-                             "outside_area": self.outside_area(), "engaged_once": self.engaged_once,
-                             "takeoff": self.outcomes.takeoff, "engage": self.outcomes.engage,
-                             "action": self.outcomes.action, **self._heartbeat_facts(link)}
-        if st is State.WAIT_POSITION:
-            trust = ap.position_trusted()
-            home, origin = link.latest(HomePosition), self._frame_origin(ap)
-            f["position_ready"] = trust.ok and home is not None and origin is not None
-            f["position_wait"] = "GPS_GLOBAL_ORIGIN (the EKF origin)" if trust.ok and home is not None \
-                else "trusted position"
-        if st in (State.SEARCH, State.HOLD):
-            mc, bc = self.cfg.mission, self.cfg.beacon
-            fresh = last is not None and t - last.time_s <= POSITION_STALE_S
-            f["position_fresh"] = fresh
-            f["position_age"] = "none" if last is None else f"{t - last.time_s:.1f} s old"
-            f["heard_since_position"] = hb is not None and \
-                hb.received_s - self.epoch > (last.time_s if last else 0.0) + 0.5
-            batt = link.latest(BatteryStatus)
-            if batt is not None and batt.remaining_frac is not None and \
-                    batt.remaining_frac < mc.battery_rtl_fraction:
-                f["battery_low"] = f"battery {batt.remaining_frac:.0%}"
-            est = self.estimator.estimate()
-            here = None if last is None else np.array([last.north_m, last.east_m])
-            if fresh and here is not None and is_localized(self.cfg, est, here):
-                assert est is not None
-                f["localized"] = f"sigma {est.sigma_m:.2f} m"
-            start = self.sup.search_start_s if self.sup.search_start_s is not None else t
-            since_meas = t - (self._last_meas_t if self._last_meas_t is not None else start)
-            f["beacon_silent"] = since_meas > bc.silence_timeout_s
-            f["planner_failing"] = self.replanner.failing
-            f["planner_ok"] = self.replanner.consecutive_failures == 0
-        return Facts(**f)
-
-    # ------------------------------------------------------------------ supervision
+        return self.link is not None and self.sup.streams(self.observe.stream_facts(self.link))
 
     async def _status_loop(self) -> None:
         while True:
@@ -489,33 +388,13 @@ class Mission:
                       sigma_m=None if est is None else est.sigma_m, distance_to_estimate_m=dist,
                       measurements=self.counters.accepted)
 
-    def _why_silent(self, link: Link) -> str:
-        """What the link saw instead of an autopilot HEARTBEAT, for the reason of an abort."""
-        ep = link.endpoint
-        parts = []
-        error = getattr(link.transport, "last_error", None)
-        if error:
-            parts.append(f"{self.cfg.link.url}: {error}")
-        sig = ep.signing_stats
-        refused = 0
-        if sig is not None:
-            refused = sig.unsigned_rejected + sig.bad_signature_rejected + sig.replay_rejected
-        if sig is not None and refused:
-            parts.append(f"{refused} frames refused by signing ({sig.bad_signature_rejected} with a wrong "
-                         f"signature: another key?, {sig.unsigned_rejected} unsigned)")
-        frames = ep.stats.frames
-        if frames:
-            parts.append(f"{frames} frames received, no HEARTBEAT of system {ep.target_system}'s autopilot")
-        elif not refused:
-            parts.append("nothing received")
-        return "; " + "; ".join(parts)
-
     async def _supervise(self, link: Link) -> None:
         lc = self.cfg.link
         try:
             await link.wait_link_up(lc.connect_timeout_s)
         except LinkLost:
-            self._reason = f"no autopilot HEARTBEAT within {lc.connect_timeout_s:g} s{self._why_silent(link)}"
+            why = self.observe.why_silent(link)
+            self._reason = f"no autopilot HEARTBEAT within {lc.connect_timeout_s:g} s{why}"
             self.sup.abort(self.now(), "no autopilot")
             return
         flavour = None if lc.flavour == "auto" else lc.flavour
@@ -531,11 +410,11 @@ class Mission:
         link, ap = self.link, self.ap
         assert link is not None and ap is not None
         while not self.sup.done:
-            tr = self.sup.step(self.facts())
+            tr = self.sup.step(self.observe.facts())
             if tr is not None:
-                await self._enter(tr, ap)
+                await self.phases.enter(tr, ap)
                 continue
-            await self._while_in(self.sup.state, link, ap)
+            await self.phases.while_in(self.sup.state, link, ap)
             await asyncio.sleep(TICK_S)
 
     async def _prepare(self, ap: Autopilot) -> None:
@@ -560,146 +439,35 @@ class Mission:
         self.statustext(f"{tr.new.value}" + (f" ({tr.reason})" if tr.reason else "")[:40])
         if tr.new is State.DONE and not self._reason and tr.event is not Event.ACTION_DONE:
             if tr.old is State.OVERRIDDEN:
-                rebooted = self._lost_disarmed and self.counters.reboots > 0  # seen once positions resume
-                self._reason = self._lost_reason + (" (the autopilot rebooted)" if rebooted else "")
+                ph = self.phases
+                rebooted = ph.lost_disarmed and self.counters.reboots > 0  # seen once positions resume
+                self._reason = ph.lost_reason + (" (the autopilot rebooted)" if rebooted else "")
             else:
                 self._reason = tr.reason
 
-    async def _enter(self, tr: Transition, ap: Autopilot) -> None:
-        """Carry out what entering ``tr.new`` calls for."""
-        new, ev = tr.new, tr.event
-        if ev is Event.LINK_LOST:
-            self.counters.link_losses += 1
-        if tr.old is State.WAIT_POSITION and ev in (Event.POSITION_OK, Event.AUTO_TAKEOFF):
-            self._origin = self._frame_origin(ap)
-        if new is State.TAKEOFF:
-            self.outcomes.takeoff = None
-            await self.phases.takeoff(ap)
-        elif new is State.ENGAGING:
-            self.outcomes.engage = None
-            await self.phases.engage(ap, offered=tr.old is State.WAIT_HANDOVER and self._offered)
-        elif new is State.SEARCH:
-            if not (ev is Event.RECOVERED and tr.cause is Cause.PLANNER):  # that replan was just applied
-                self.replanner.now()
-        elif new is State.HOLD:
-            self._failsafe(tr)
-        elif new is State.LOCALIZED:
-            self._localized_at = tr.time_s
-            est = self.estimator.estimate()
-            assert est is not None
-            self._report_target(est)
-            self.outcomes.action = None
-            await self.phases.final_action(ap, self.cfg.mission.on_localized)
-        elif new is State.OVERRIDDEN:
-            self._overridden(tr, ap)
-        elif (tr.old, ev) in HANDS_BACK:
-            await self.phases.hand_back(ap, "rtl" if ev is Event.BATTERY_LOW else self.cfg.mission.on_timeout)
-        if new is not State.WAIT_HANDOVER:
-            self._offered = False
-        if new in (State.WAIT_POSITION, State.WAIT_HANDOVER, State.OVERRIDDEN, State.LINK_LOST):
-            self.commanded.set(None)  # nothing of an earlier plan is sent again
-
-    def _failsafe(self, tr: Transition) -> None:
-        cause = tr.cause
-        assert cause is not None
-        self.counters.failsafes += 1
-        self.event("failsafe", reason=cause.value, detail=tr.reason)
-        self.statustext(f"failsafe {cause.value}", MAV_SEVERITY_WARNING)
-        if cause in (Cause.PLANNER, Cause.GEOFENCE):
-            self.commanded.hold_here()
-        elif cause is Cause.POSITION:
-            self.commanded.hold_commanded()
-
-    def _overridden(self, tr: Transition, ap: Autopilot) -> None:
-        if tr.event is not Event.MODE_LOST:
-            return
-        hb = self.link.autopilot if self.link is not None else None
-        mode = ap.mode_name(hb) if hb is not None else "?"
-        if hb is not None and not hb.armed:
-            self.counters.disarms += 1
-            self._lost_reason, self._lost_disarmed = f"the vehicle disarmed in {mode}", True
-            self.statustext(f"vehicle disarmed ({mode}): stopped", MAV_SEVERITY_WARNING)
-        else:
-            self.counters.overrides += 1
-            self._lost_reason, self._lost_disarmed = "the pilot took the vehicle", False
-            self.statustext(f"pilot took over ({mode}): stopped", MAV_SEVERITY_WARNING)
-
-    async def _while_in(self, state: State, link: Link, ap: Autopilot) -> None:
-        """What a state asks for on every tick in which nothing changes."""
-        if state is State.WAIT_POSITION:
-            for name, missing in (("HOME_POSITION", link.latest(HomePosition) is None),
-                                  ("GPS_GLOBAL_ORIGIN", self._frame_origin(ap) is None)):
-                if missing and self.now() - self._requested.get(name, -math.inf) >= REQUEST_PERIOD_S:
-                    self._requested[name] = self.now()
-                    with contextlib.suppress(CommandTimeout, CommandRejected):
-                        await link.request_message(name, timeout_s=0.5)
-        elif state is State.WAIT_HANDOVER:
-            self._offer_hover(link)
-
-    def _offer_hover(self, link: Link) -> None:
-        """Stream a hover for the pilot's switch once the vehicle is armed and airborne in the
-        area; outside, say once why not, and drop the hover (it would be a step to the edge)."""
-        if self.sup.streams(self._stream_facts(link)):
-            if not self._offered or self.commanded.current is None:
-                self.commanded.hold_here()
-            self._offered, self._outside_warned = True, None
-            return
-        hb = link.autopilot
-        outside = self.outside_area()
-        if outside and hb is not None and hb.armed and self.airborne():
-            if self._outside_warned is None:
-                log.warning("no handover: %s", outside)
-                self.event("warning", text=f"no handover: {outside}")
-                self.statustext(f"fly into the area: {outside}"[:50], MAV_SEVERITY_WARNING)
-            self._outside_warned = outside
-            self.commanded.set(None)  # rebuilt inside
-        self._offered = False
-
-    def _report_target(self, est: Estimate) -> None:
-        lat, lon = self.latlon(est.north_m, est.east_m)
-        text = f"target {lat:.6f},{lon:.6f} +-{est.sigma_m:.1f}m" if lat is not None else \
-            f"target N{est.north_m:.1f} E{est.east_m:.1f} +-{est.sigma_m:.1f}m"
-        self.statustext(text, MAV_SEVERITY_NOTICE)
-        self.event("localized", north_m=est.north_m, east_m=est.east_m, sigma_m=est.sigma_m,
-                   lat=lat, lon=lon)
-
-    def _frame_origin(self, ap: Autopilot) -> tuple[float, float, float] | None:
-        """Geodetic point of LOCAL_POSITION_NED's origin: GPS_GLOBAL_ORIGIN when the autopilot
-        sent it; else, on PX4, from HOME_POSITION (home's geodetic point and its local x, y, z).
-        ArduPilot's HOME_POSITION has x = y = z = 0 whatever the distance from the EKF origin (set
-        at the first GPS fix) to home (set at arming), so there only GPS_GLOBAL_ORIGIN will do."""
-        if self.link is None:
-            return None
-        origin = self.link.latest(GpsGlobalOrigin)
-        if origin is not None:
-            return origin.lat_deg, origin.lon_deg, origin.alt_m
-        home = self.link.latest(HomePosition)
-        if home is None or ap.flavour is Flavour.ARDUPILOT:
-            return None
-        return _home_origin(home)
 
     def latlon(self, north_m: float, east_m: float) -> tuple[float | None, float | None]:
-        if self._origin is None:
+        if self.origin is None:
             return None, None
         import pymap3d
 
-        lat, lon, _ = pymap3d.ned2geodetic(north_m, east_m, 0.0, *self._origin)
+        lat, lon, _ = pymap3d.ned2geodetic(north_m, east_m, 0.0, *self.origin)
         return float(lat), float(lon)
 
     # ------------------------------------------------------------------ result
 
     def _result(self, endpoint: Endpoint) -> MissionResult:
         est = self.estimator.estimate()
-        localized = self._localized_at is not None
+        localized = self.localized_at is not None
         start = self.sup.search_start_s
         tt = None
-        if start is not None and self._localized_at is not None:
-            tt = self._localized_at - start
+        if start is not None and self.localized_at is not None:
+            tt = self.localized_at - start
         st, signing = endpoint.stats, endpoint.signing_stats
         self.counters.setpoints_clamped = self.commanded.clamped
         self.counters.setpoints_replaced = self.commanded.replaced
         return MissionResult(
-            localized=localized, time_to_localize_s=tt, estimate=est, origin_lla=self._origin,
+            localized=localized, time_to_localize_s=tt, estimate=est, origin_lla=self.origin,
             flavour=None if self.ap is None else self.ap.flavour.value, final_state=self.sup.state.value,
             reason=self._reason or ("localized" if localized else ""), log_dir=self.log_dir,
             counters=self.counters, transitions=list(self.sup.history), path=list(self._path),
@@ -718,12 +486,3 @@ def _uncancel() -> None:
     task = asyncio.current_task()
     if task is not None:
         task.uncancel()
-
-
-def _home_origin(home: HomePosition) -> tuple[float, float, float]:
-    """Geodetic origin of the local NED frame from HOME_POSITION (home's geodetic and local)."""
-    import pymap3d
-
-    lat, lon, alt = pymap3d.ned2geodetic(-home.north_m, -home.east_m, -home.down_m,
-                                         home.lat_deg, home.lon_deg, home.alt_m)
-    return float(lat), float(lon), float(alt)

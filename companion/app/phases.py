@@ -1,23 +1,28 @@
-"""The steps the mission carries out when the supervisor moves it: take off, engage, the final
-action (fly over the estimate, hand the vehicle back to the autopilot's own mode), and the hold
-a stop leaves behind. Each step reports its outcome as a fact (``mission.outcomes``); the next
+"""The steps the mission carries out when the supervisor moves it (:meth:`Phases.enter`) and
+while it stays (:meth:`Phases.while_in`): take off, engage, hold for a failsafe, offer a hover
+for the pilot's handover, the final action (fly over the estimate, hand the vehicle back to the
+autopilot's own mode). Each step reports its outcome as a fact (``mission.outcomes``); the next
 decision is the supervisor's.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import logging
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from companion.app.supervisor import HANDS_BACK, Cause, Event, State, Transition
 from companion.errors import CommandRejected, CommandTimeout, VehicleError
+from companion.estimation import Estimate
 from companion.mavlink.autopilot import Autopilot, Flavour
 from companion.mavlink.endpoint import result_name
-from companion.mavlink.events import CommandAck
-from companion.mavlink.link import Subscription
+from companion.mavlink.events import CommandAck, HomePosition
+from companion.mavlink.link import Link, Subscription
 
 if TYPE_CHECKING:
     from companion.app.mission import Mission
@@ -25,6 +30,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 MAV_SEVERITY_WARNING = 4
+MAV_SEVERITY_NOTICE = 5
+REQUEST_PERIOD_S = 1.0  # a message the mission waits for is asked for at most this often
 CLIMB_CHECK_S = 3.0  # a refused takeoff: how long to look for the climb it may have started anyway
 FINAL_MOVE_MAX_S = 15.0  # the last metre to the estimate, at most
 MODE_COMMANDS = (176, 11)  # MAV_CMD_DO_SET_MODE; ArduPilot acks a SET_MODE message (#11) as command 11
@@ -45,6 +52,115 @@ class Phases:
     def __init__(self, mission: Mission) -> None:
         self.m = mission
         self.owed_action: str | None = None  # a final action a stop interrupted
+        self.offered = False  # a hover is streamed for the pilot's handover
+        self.outside_warned: str | None = None
+        self.requested: dict[str, float] = {}  # when each awaited message was last asked for
+        self.lost_reason = "the pilot took the vehicle"  # why OVERRIDDEN: the pilot, or a disarm
+        self.lost_disarmed = False
+
+    async def enter(self, tr: Transition, ap: Autopilot) -> None:
+        """Carry out what entering ``tr.new`` calls for."""
+        m = self.m
+        new, ev = tr.new, tr.event
+        if ev is Event.LINK_LOST:
+            m.counters.link_losses += 1
+        if tr.old is State.WAIT_POSITION and ev in (Event.POSITION_OK, Event.AUTO_TAKEOFF):
+            m.origin = m.observe.frame_origin(ap)
+        if new is State.TAKEOFF:
+            m.outcomes.takeoff = None
+            await self.takeoff(ap)
+        elif new is State.ENGAGING:
+            m.outcomes.engage = None
+            await self.engage(ap, offered=tr.old is State.WAIT_HANDOVER and self.offered)
+        elif new is State.SEARCH:
+            if not (ev is Event.RECOVERED and tr.cause is Cause.PLANNER):  # that replan was just applied
+                m.replanner.now()
+        elif new is State.HOLD:
+            self._failsafe(tr)
+        elif new is State.LOCALIZED:
+            m.localized_at = tr.time_s
+            est = m.estimator.estimate()
+            assert est is not None
+            self._report_target(est)
+            m.outcomes.action = None
+            await self.final_action(ap, m.cfg.mission.on_localized)
+        elif new is State.OVERRIDDEN:
+            self._overridden(tr, ap)
+        elif (tr.old, ev) in HANDS_BACK:
+            await self.hand_back(ap, "rtl" if ev is Event.BATTERY_LOW else m.cfg.mission.on_timeout)
+        if new is not State.WAIT_HANDOVER:
+            self.offered = False
+        if new in (State.WAIT_POSITION, State.WAIT_HANDOVER, State.OVERRIDDEN, State.LINK_LOST):
+            m.commanded.set(None)  # nothing of an earlier plan is sent again
+
+    def _failsafe(self, tr: Transition) -> None:
+        m = self.m
+        cause = tr.cause
+        assert cause is not None
+        m.counters.failsafes += 1
+        m.event("failsafe", reason=cause.value, detail=tr.reason)
+        m.statustext(f"failsafe {cause.value}", MAV_SEVERITY_WARNING)
+        if cause in (Cause.PLANNER, Cause.GEOFENCE):
+            m.commanded.hold_here()
+        elif cause is Cause.POSITION:
+            m.commanded.hold_commanded()
+
+    def _overridden(self, tr: Transition, ap: Autopilot) -> None:
+        m = self.m
+        if tr.event is not Event.MODE_LOST:
+            return
+        hb = m.link.autopilot if m.link is not None else None
+        mode = ap.mode_name(hb) if hb is not None else "?"
+        if hb is not None and not hb.armed:
+            m.counters.disarms += 1
+            self.lost_reason, self.lost_disarmed = f"the vehicle disarmed in {mode}", True
+            m.statustext(f"vehicle disarmed ({mode}): stopped", MAV_SEVERITY_WARNING)
+        else:
+            m.counters.overrides += 1
+            self.lost_reason, self.lost_disarmed = "the pilot took the vehicle", False
+            m.statustext(f"pilot took over ({mode}): stopped", MAV_SEVERITY_WARNING)
+
+    async def while_in(self, state: State, link: Link, ap: Autopilot) -> None:
+        """What a state asks for on every tick in which nothing changes."""
+        m = self.m
+        if state is State.WAIT_POSITION:
+            for name, missing in (("HOME_POSITION", link.latest(HomePosition) is None),
+                                  ("GPS_GLOBAL_ORIGIN", m.observe.frame_origin(ap) is None)):
+                if missing and m.now() - self.requested.get(name, -math.inf) >= REQUEST_PERIOD_S:
+                    self.requested[name] = m.now()
+                    with contextlib.suppress(CommandTimeout, CommandRejected):
+                        await link.request_message(name, timeout_s=0.5)
+        elif state is State.WAIT_HANDOVER:
+            self._offer_hover(link)
+
+    def _offer_hover(self, link: Link) -> None:
+        """Stream a hover for the pilot's switch once the vehicle is armed and airborne in the
+        area; outside, say once why not, and drop the hover (it would be a step to the edge)."""
+        m = self.m
+        if m.sup.streams(m.observe.stream_facts(link)):
+            if not self.offered or m.commanded.current is None:
+                m.commanded.hold_here()
+            self.offered, self.outside_warned = True, None
+            return
+        hb = link.autopilot
+        outside = m.observe.outside_area()
+        if outside and hb is not None and hb.armed and m.observe.airborne():
+            if self.outside_warned is None:
+                log.warning("no handover: %s", outside)
+                m.event("warning", text=f"no handover: {outside}")
+                m.statustext(f"fly into the area: {outside}"[:50], MAV_SEVERITY_WARNING)
+            self.outside_warned = outside
+            m.commanded.set(None)  # rebuilt inside
+        self.offered = False
+
+    def _report_target(self, est: Estimate) -> None:
+        m = self.m
+        lat, lon = m.latlon(est.north_m, est.east_m)
+        text = f"target {lat:.6f},{lon:.6f} +-{est.sigma_m:.1f}m" if lat is not None else \
+            f"target N{est.north_m:.1f} E{est.east_m:.1f} +-{est.sigma_m:.1f}m"
+        m.statustext(text, MAV_SEVERITY_NOTICE)
+        m.event("localized", north_m=est.north_m, east_m=est.east_m, sigma_m=est.sigma_m,
+                   lat=lat, lon=lon)
 
     async def takeoff(self, ap: Autopilot) -> None:
         m = self.m
@@ -53,7 +169,7 @@ class Phases:
         except (CommandRejected, CommandTimeout, VehicleError) as exc:
             # a retried NAV_TAKEOFF whose first ACK was lost is refused because the vehicle is
             # already taking off (ArduPilot): believe the vehicle, not the answer
-            if not await m.wait_for(m.climbing, CLIMB_CHECK_S):
+            if not await m.wait_for(m.observe.climbing, CLIMB_CHECK_S):
                 m.outcomes.takeoff = str(exc)
                 return
             m.event("warning", text=f"takeoff answered {exc}, but the vehicle is climbing")
@@ -62,7 +178,7 @@ class Phases:
     async def engage(self, ap: Autopilot, *, offered: bool) -> None:
         """Stream a hover and switch to the companion's mode (unless the vehicle is in it)."""
         m = self.m
-        if m.outside_area():
+        if m.observe.outside_area():
             m.commanded.set(None)  # no setpoint towards the area's edge, nor an old hold
             return  # the supervisor refuses the engagement
         if not offered or m.commanded.current is None:
@@ -83,7 +199,7 @@ class Phases:
         m = self.m
         if action == "hover":
             await self.move_over_estimate(ap)
-        taken = m.vehicle_lost()
+        taken = m.observe.vehicle_lost()
         if taken is not None:  # the pilot wins, during the final action too: no mode command
             m.sup.release()
             m.counters.overrides += 1
@@ -114,7 +230,7 @@ class Phases:
             return
         m.commanded.set(res.trajectory)
         # the move ends early when the pilot takes the vehicle: the stream stops at once
-        if await m.wait_for(lambda: m.vehicle_lost() is not None,
+        if await m.wait_for(lambda: m.observe.vehicle_lost() is not None,
                             min(res.trajectory.duration_s, FINAL_MOVE_MAX_S)):
             m.sup.release()
 

@@ -152,7 +152,7 @@ async def test_the_pilot_wins_during_the_final_move(tmp_path: Path) -> None:
             await action
         await asyncio.sleep(0.3)
         assert not m.streams_now()
-        m.sup.step(m.facts())  # the supervisor ends the action as the pilot's
+        m.sup.step(m.observe.facts())  # the supervisor ends the action as the pilot's
     commands = [msg for msg in fake.received[switched:] if msg.get_type() in ("COMMAND_LONG", "SET_MODE")]
     assert commands == [], [(c.get_type(), getattr(c, "command", None)) for c in commands]
     assert m.sup.state is State.DONE and m.counters.overrides == 1
@@ -203,7 +203,7 @@ async def _origin_seen(tmp_path: Path, autopilot: int, flavour: str,
         await _until(lambda: link.latest(HomePosition) is not None)
         if any(msg.get_type() == "GPS_GLOBAL_ORIGIN" for msg in messages):
             await _until(lambda: link.latest(GpsGlobalOrigin) is not None)
-        return m, m._frame_origin(ap)
+        return m, m.observe.frame_origin(ap)
 
 
 def _home_message(mav: mavlink.MAVLink, home_ned: tuple[float, float, float],
@@ -224,7 +224,7 @@ async def test_ardupilot_frame_origin_is_gps_global_origin_not_home(tmp_path: Pa
     assert got is None  # home alone does not say where ArduPilot's local origin is
     m, got = await _origin_seen(tmp_path / "with-origin", ap_auto, "ardupilot", [home, origin])
     assert got == pytest.approx(ORIGIN, abs=1e-6)
-    m._origin = got
+    m.origin = got
     lat, lon = m.latlon(80.0, 30.0)  # home's local position: its own latitude and longitude
     assert (lat, lon) == pytest.approx(pymap3d.ned2geodetic(80.0, 30.0, 0.0, *ORIGIN)[:2], abs=1e-7)
 
