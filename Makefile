@@ -5,7 +5,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 OUT ?= out/demo
-FLAVOR ?= px4
+FLAVOUR ?= px4
 JOBS ?= 3
 
 .PHONY: demo test lint venv clean
@@ -19,7 +19,7 @@ $(BIN)/.installed: pyproject.toml
 venv: $(BIN)/.installed
 
 demo: $(BIN)/.installed
-	$(BIN)/companion demo --flavor $(FLAVOR) --target -25,15 --seed 1 --out $(OUT)
+	$(BIN)/companion demo --flavour $(FLAVOUR) --target -25,15 --seed 1 --out $(OUT)
 
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q -n $(JOBS)

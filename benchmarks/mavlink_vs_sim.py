@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         many = [simulate(cfg, tgt, 1000 * (i + 1) + k) for k in range(args.sim_seeds)]
         many_t = [m.time_s for m in many if m.localized]
         sim_median = float(np.median(many_t)) if many_t else float("nan")
-        report, stats = run_demo_mission(cfg, flavor=args.flavor, target=tgt, seed=seed, sigma=args.sigma,
+        report, stats = run_demo_mission(cfg, flavour=args.flavor, target=tgt, seed=seed, sigma=args.sigma,
                                          out=Path(args.out) / f"target{i}")
         t_link = report["time_to_localize_s"]
         rows.append({"target": tgt, "seed": seed, "sim_s": s.time_s if s.localized else None,

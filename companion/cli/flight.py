@@ -185,7 +185,7 @@ def free_udp_port() -> int:
 
 
 @contextmanager
-def mock_process(flavor: str, port: int, target: tuple[float, float], seed: int, sigma: float,
+def mock_process(flavour: str, port: int, target: tuple[float, float], seed: int, sigma: float,
                  stats_path: Path, extra: list[str] | None = None) -> Iterator[subprocess.Popen[bytes]]:
     """``sitl-mock`` as a subprocess sending to our UDP port; stopped with SIGINT (stats written).
 
@@ -193,7 +193,7 @@ def mock_process(flavor: str, port: int, target: tuple[float, float], seed: int,
     fills up (64 KiB) and then blocks the mock mid-mission, e.g. when it warns once per rejected
     setpoint.
     """
-    cmd = [sys.executable, "-m", "sitl_mock.cli", "--flavor", flavor, "--connect", f"udpout:127.0.0.1:{port}",
+    cmd = [sys.executable, "-m", "sitl_mock.cli", "--flavor", flavour, "--connect", f"udpout:127.0.0.1:{port}",
            f"--target={target[0]},{target[1]}", "--seed", str(seed), "--sigma", str(sigma),
            "--stats-json", str(stats_path), "--log-level", "warning", *(extra or [])]
     with open(stats_path.with_name("mock_stderr.log"), "wb") as err:
@@ -240,7 +240,7 @@ def demo_config(cfg: Config, port: int, sigma: float) -> Config:
     return replace_path(cfg, "link.connect_timeout_s", 20.0)
 
 
-def run_demo_mission(cfg: Config, *, flavor: str, target: tuple[float, float], seed: int, sigma: float,
+def run_demo_mission(cfg: Config, *, flavour: str, target: tuple[float, float], seed: int, sigma: float,
                      out: Path, status: StatusLine | None = None,
                      mock_extra: list[str] | None = None,
                      planner_factory: Callable[[Config], Planner] | None = None,
@@ -256,7 +256,7 @@ def run_demo_mission(cfg: Config, *, flavor: str, target: tuple[float, float], s
     stats_path = out / "mock_stats.json"
     planner = None if planner_factory is None else planner_factory(cfg)
     mission = Mission(cfg, log_dir=mission_dir(out / "logs"), on_status=status, planner=planner)
-    with mock_process(flavor, port, target, seed, sigma, stats_path, mock_extra) as proc:
+    with mock_process(flavour, port, target, seed, sigma, stats_path, mock_extra) as proc:
         res = run_mission(mission)
         if proc.poll() is not None and mission.stop_request is None:  # it failed on its own
             log_path = stats_path.with_name("mock_stderr.log")
@@ -272,10 +272,10 @@ def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
     cfg = apply_overrides(cfg, args.set or [])
     out = Path(args.out)
     status = StatusLine()
-    print(f"demo: mock {args.flavor} autopilot and beacon on loopback, target at "
+    print(f"demo: mock {args.flavour} autopilot and beacon on loopback, target at "
           f"({args.target[0]:g}, {args.target[1]:g}) m; output in {out}", file=sys.stderr)
     try:
-        report, stats = run_demo_mission(cfg, flavor=args.flavor, target=args.target, seed=args.seed,
+        report, stats = run_demo_mission(cfg, flavour=args.flavour, target=args.target, seed=args.seed,
                                          sigma=args.sigma, out=out, status=status)
     finally:
         status.close()
@@ -298,7 +298,7 @@ def cmd_bench_stream(args: argparse.Namespace, cfg: Config) -> int:
           file=sys.stderr)
     status = StatusLine()
     try:
-        report, stats = run_demo_mission(cfg, flavor="px4", target=(-25.0, 15.0), seed=args.seed, sigma=0.3,
+        report, stats = run_demo_mission(cfg, flavour="px4", target=(-25.0, 15.0), seed=args.seed, sigma=0.3,
                                          out=out, status=status)
     finally:
         status.close()

@@ -208,7 +208,7 @@ def _add_app_parsers(sub: Any) -> None:
 
     d = sub.add_parser("demo", help="mock autopilot + beacon + companion on loopback, end to end")
     d.add_argument("--config", help="YAML config (default: configs/default.yaml)")
-    d.add_argument("--flavor", "--flavour", dest="flavor", choices=["px4", "ardupilot"], default="px4")
+    d.add_argument("--flavour", "--flavor", dest="flavour", choices=["px4", "ardupilot"], default="px4")
     d.add_argument("--target", type=parse_pair, default=(-25.0, 15.0), help="true target N,E in metres")
     d.add_argument("--seed", type=int, default=1)
     d.add_argument("--sigma", type=float, default=0.3, help="beacon range noise std dev (m)")

@@ -44,7 +44,7 @@ def run_mission(tmp_path: Path) -> Iterator[RunMission]:
             planner_factory: Callable[[Config], Planner] | None = None) -> MissionRun:
         cfg = replace_path(mission_config(overrides), "measurement.sigma_m", sigma)
         out = tmp_path / f"{flavor}-{next(counter)}"
-        report, stats = run_demo_mission(cfg, flavor=flavor, target=target, seed=seed, sigma=sigma, out=out,
+        report, stats = run_demo_mission(cfg, flavour=flavor, target=target, seed=seed, sigma=sigma, out=out,
                                          mock_extra=list(mock_extra), planner_factory=planner_factory)
         assert stats is not None, f"the mock wrote no stats; its log: {(out / 'mock_stderr.log').read_text()}"
         return MissionRun(flavor=flavor, cfg=cfg, report=report, stats=stats, out=out,
