@@ -1,0 +1,433 @@
+"""The paper's batch nonlinear least squares over all ranges, with bounded cost per update.
+
+The unknown is the beacon's horizontal position x = [north_m, east_m] on the ground; the pure
+solver is :func:`companion.estimation.gauss_newton.gauss_newton`, the candidate fixes
+(multi-start, mirror rival) are :class:`companion.estimation.candidates.CandidateSearch`.
+
+Policies (tested in tests/test_estimator.py; the EKF in :mod:`companion.estimation.ekf` shares
+the gate and the invalid-value rule):
+
+- **Bounded cost.** The least-squares cost is evaluated exactly over a bounded working set: a
+  sliding window of the newest ``window_size`` accepted measurements plus a ``reservoir`` of at
+  most ``reservoir_size`` older ones. A measurement leaving the window while the fix is
+  *established* is linearised at the current estimate and folded into an information-form prior
+  (Λ, η): cost_prior(x) = xᵀΛx − 2ηᵀx + c (marginalisation of a linear-Gaussian term). While the
+  fix is not established (ambiguous or too young) it goes to the reservoir instead, so that a
+  prior is never linearised on the wrong side of a mirror ambiguity; when the reservoir is full
+  it is thinned to every other element and later arrivals are sub-sampled at the doubled stride
+  (information from the ambiguous phase is dropped, never misplaced).
+- **Mirror ambiguity.** The solve is multi-start on each of the first
+  ``min_gating_measurements`` accepted measurements, every 5th while not established and every
+  ``multistart_every``-th afterwards (warm Gauss–Newton from the best, and the runner-up while
+  there is one, in between). Seeds: the current best and runner-up, their mirrors across the
+  principal axis of the sensor positions, and the lowest local minima among ``circle_samples``
+  points on the horizontal range circle of the closest measurement; each is screened with a few
+  Gauss–Newton iterations and the best three distinct ones are refined. A runner-up counts only
+  if it is *distinct*: farther than ``merge_distance_m`` and outside the best's local confidence
+  region (dᵀ I d > ``ambiguity_chi2``, I the information at the best). On every update the raw
+  mirror image of the best is also costed, since on a near-straight track it is often not a
+  local minimum of its own. If the runner-up's cost is within ``ambiguity_chi2`` (Δχ², default
+  9) of the best, the estimate is flagged ``ambiguous``, carries the runner-up in
+  ``alternative_ne`` and its covariance is inflated by d dᵀ (d = runner-up − best), so that the
+  1-σ ellipse reaches the mirror point and no covariance-bound check treats it as certain.
+- **First fix.** While the sensor positions span less than ``min_baseline_m`` (one
+  measurement, or hovering) and there is no prior yet, the estimate is the centre of the sensor positions with
+  covariance R̄²·I, R̄ the mean horizontal range implied by the measurements: the target is
+  somewhere on a circle of radius R̄, and the estimate says so. It is flagged ambiguous and not
+  converged.
+- **Gating.** Once established (not ambiguous, baseline wide enough, at least
+  ``min_gating_measurements`` accepted), a measurement whose normalised innovation
+  |ν|/√S exceeds ``gate_k`` (default 4) is rejected and counted, S = H P Hᵀ + σ². After
+  ``max_consecutive_gated`` consecutive rejections the estimator assumes it, not the world, is
+  wrong: it takes those measurements back into the working set, drops the prior (linearised at
+  the suspect fix) and "established", and re-runs the multi-start (``lockout_recoveries``).
+- **Robust loss.** Huber on normalised residuals e = (z − h(x))/σ with threshold ``huber_k``
+  (IRLS weights w = min(1, k/|e|)); covariance P = (Jᵀ W J + Λ + I/max_range²)⁻¹ with J = H/σ,
+  i.e. (JᵀWJ)⁻¹σ² in the measurement's units. The last term is a weak "within max range" prior
+  that keeps P finite along unobservable directions. Gauss–Newton stops at a step below 1 % of
+  the current 1-σ radius.
+- **Invalid values** (NaN, inf, ≤ 0, beyond max range, implausible RSS, non-finite sensor
+  position) are rejected and counted before anything else and never reach the solver.
+- **Determinism.** No randomness: the same measurement sequence gives bit-identical estimates.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from companion.estimation._base import (
+    NAN,
+    Counted,
+    accepted_result,
+    check_positive,
+    check_positive_int,
+    invalid_reason,
+    rejected_result,
+)
+from companion.estimation.candidates import Candidate, CandidateSearch
+from companion.estimation.gauss_newton import covariance, huber_weights
+from companion.estimation.kalman import innovation
+from companion.estimation.types import Estimate, FloatArray, Innovation, Measurement, UpdateResult
+from companion.maths.measurement import MeasurementModel, horizontal_range_from_slant
+
+__all__ = ["LeastSquaresEstimator"]
+
+#: While not established, the full multi-start runs every this many accepted measurements.
+_BOOTSTRAP_MULTISTART_EVERY = 5
+
+
+@dataclass(slots=True)
+class _Prior:
+    """Information-form summary of marginalised measurements: cost = xᵀΛx − 2ηᵀx + c."""
+
+    lam: FloatArray = field(default_factory=lambda: np.zeros((2, 2)))
+    eta: FloatArray = field(default_factory=lambda: np.zeros(2))
+    c: float = 0.0
+    count: int = 0
+
+    def as_tuple(self) -> tuple[FloatArray, FloatArray, float]:
+        return self.lam, self.eta, self.c
+
+
+class LeastSquaresEstimator(Counted):
+    """The paper's batch least squares over all ranges, with bounded cost per update.
+
+    See the module docstring for the working set, prior, multi-start, gating and first-fix
+    policies. Options are keyword-only and validated (``ValueError``).
+    """
+
+    def __init__(
+        self,
+        model: MeasurementModel,
+        *,
+        window_size: int = 300,
+        reservoir_size: int = 64,
+        huber_k: float = 1.5,
+        gate_k: float = 4.0,
+        min_gating_measurements: int = 10,
+        max_consecutive_gated: int = 10,
+        ambiguity_chi2: float = 9.0,
+        min_baseline_m: float = 1.0,
+        multistart_every: int = 20,
+        circle_samples: int = 36,
+        merge_distance_m: float = 0.5,
+        max_iter: int = 20,
+    ) -> None:
+        check_positive_int("window_size", window_size, 2)
+        check_positive_int("reservoir_size", reservoir_size, 2)
+        check_positive_int("min_gating_measurements", min_gating_measurements)
+        check_positive_int("max_consecutive_gated", max_consecutive_gated)
+        check_positive_int("multistart_every", multistart_every)
+        check_positive_int("circle_samples", circle_samples, 4)
+        check_positive_int("max_iter", max_iter)
+        for name, value in (
+            ("huber_k", huber_k),
+            ("gate_k", gate_k),
+            ("ambiguity_chi2", ambiguity_chi2),
+            ("min_baseline_m", min_baseline_m),
+            ("merge_distance_m", merge_distance_m),
+        ):
+            check_positive(name, value)
+        self._model = model
+        self.window_size = int(window_size)
+        self.reservoir_size = int(reservoir_size)
+        self.huber_k = float(huber_k)
+        self.gate_k = float(gate_k)
+        self.min_gating_measurements = int(min_gating_measurements)
+        self.max_consecutive_gated = int(max_consecutive_gated)
+        self.ambiguity_chi2 = float(ambiguity_chi2)
+        self.min_baseline_m = float(min_baseline_m)
+        self.multistart_every = int(multistart_every)
+        self.circle_samples = int(circle_samples)
+        self.merge_distance_m = float(merge_distance_m)
+        self.max_iter = int(max_iter)
+        self._search = CandidateSearch(
+            model=model,
+            huber_k=self.huber_k,
+            ambiguity_chi2=self.ambiguity_chi2,
+            merge_distance_m=self.merge_distance_m,
+            circle_samples=self.circle_samples,
+            max_iter=self.max_iter,
+        )
+        self.reset()
+
+    # -- state ---------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        w, k = self.window_size, self.reservoir_size
+        self._win_s = np.zeros((w, 3))
+        self._win_z = np.zeros(w)
+        self._win_n = 0  # filled slots
+        self._win_next = 0  # ring index of the next slot (= the oldest once full)
+        self._res_s = np.zeros((k, 3))
+        self._res_z = np.zeros(k)
+        self._res_n = 0
+        self._res_stride = 1
+        self._res_skip = 0
+        self._prior = _Prior()
+        self._best: Candidate | None = None
+        self._alt: Candidate | None = None
+        self._estimate: Estimate | None = None
+        self._established = False
+        self._weak = False
+        self._degenerate = True
+        self._since_multistart = 0
+        self._consecutive_gated = 0
+        self._gated_recent: list[tuple[FloatArray, float]] = []
+        self._recoveries = 0
+        self._accepted = 0
+        self._rejected_invalid = 0
+        self._rejected_gated = 0
+        self._last: UpdateResult | None = None
+        self._time_s = NAN
+
+    @property
+    def established(self) -> bool:
+        """True once outliers are gated: unambiguous, non-degenerate, enough measurements."""
+        return self._established
+
+    @property
+    def working_set_size(self) -> int:
+        """Measurements the cost is evaluated over exactly (window + reservoir); bounded."""
+        return self._win_n + self._res_n
+
+    @property
+    def prior_count(self) -> int:
+        """Measurements summarised in the linearised prior."""
+        return self._prior.count
+
+    @property
+    def prior_information(self) -> FloatArray:
+        """Λ of the marginalised prior (a copy), in 1/m²."""
+        return self._prior.lam.copy()
+
+    def estimate(self) -> Estimate | None:
+        return self._estimate
+
+    # -- update --------------------------------------------------------------------------------
+
+    def update(self, measurement: Measurement) -> UpdateResult:
+        result = self._update(measurement)
+        self._last = result
+        return result
+
+    def _update(self, m: Measurement) -> UpdateResult:
+        reason = invalid_reason(self._model, m)
+        if reason is not None:
+            self._rejected_invalid += 1
+            self._refresh_rejected()
+            return rejected_result("invalid", reason, None)
+        sensor = m.sensor_ned
+        z = float(m.value)
+        inn = self._innovation(sensor, z)
+        detail = ""
+        if self._established and inn is not None and inn.mahalanobis > self.gate_k:
+            self._consecutive_gated += 1
+            if self._consecutive_gated < self.max_consecutive_gated:
+                self._gated_recent.append((sensor, z))
+                self._rejected_gated += 1
+                self._refresh_rejected()
+                return rejected_result(
+                    "gated", f"normalised innovation {inn.mahalanobis:.2f} > {self.gate_k:g}", inn
+                )
+            # Too many in a row: the estimate is more likely wrong than the world. Take the
+            # gated ones back, drop the prior (it was linearised at the suspect fix) and
+            # re-run the multi-start.
+            replay = list(self._gated_recent)
+            self._gated_recent.clear()
+            for s_old, z_old in replay:
+                self._insert(s_old, z_old)
+            self._rejected_gated -= len(replay)
+            self._accepted += len(replay)
+            self._recoveries += 1
+            self._prior = _Prior()
+            self._established = False
+            detail = (
+                f"accepted with {len(replay)} previously gated measurements after "
+                f"{self._consecutive_gated} in a row; prior dropped, re-running the multi-start"
+            )
+        self._consecutive_gated = 0
+        self._gated_recent.clear()
+        self._insert(sensor, z)
+        self._accepted += 1
+        self._time_s = float(m.time_s)
+        self._solve()
+        return accepted_result(inn, detail)
+
+    def _innovation(self, sensor: FloatArray, z: float) -> Innovation | None:
+        est = self._estimate
+        if est is None:
+            return None
+        x = est.position_ne
+        return innovation(
+            z,
+            self._model.predict(sensor, x),
+            self._model.jacobian(sensor, x),
+            est.cov,
+            self._model.sigma**2,
+        )
+
+    def _refresh_rejected(self) -> None:
+        est = self._estimate
+        if est is not None:  # a new value: published estimates never change under a holder
+            self._estimate = replace(est, rejected=self._rejected_invalid + self._rejected_gated)
+
+    # -- working set ---------------------------------------------------------------------------
+
+    def _insert(self, sensor: FloatArray, z: float) -> None:
+        i = self._win_next
+        if self._win_n == self.window_size:
+            self._evict(self._win_s[i].copy(), float(self._win_z[i]))
+        else:
+            self._win_n += 1
+        self._win_s[i] = sensor
+        self._win_z[i] = z
+        self._win_next = (i + 1) % self.window_size
+
+    def _evict(self, sensor: FloatArray, z: float) -> None:
+        best = self._best
+        if self._established and best is not None:
+            self._marginalise(sensor, z, best.x)
+            return
+        # Not established: keep a time-uniform sub-sample in the reservoir.
+        self._res_skip += 1
+        if self._res_skip < self._res_stride:
+            return
+        self._res_skip = 0
+        if self._res_n == self.reservoir_size:
+            keep = self._res_n // 2
+            self._res_s[:keep] = self._res_s[: self._res_n : 2][:keep]
+            self._res_z[:keep] = self._res_z[: self._res_n : 2][:keep]
+            self._res_n = keep
+            self._res_stride *= 2
+        self._res_s[self._res_n] = sensor
+        self._res_z[self._res_n] = z
+        self._res_n += 1
+
+    def _marginalise(self, sensor: FloatArray, z: float, x_lin: FloatArray) -> None:
+        """Fold one measurement into the prior, linearised at x_lin.
+
+        e(x) ≈ e0 − J (x − x_lin), e0 = (z − h(x_lin))/σ, J = H/σ; with Huber weight w:
+        w (e0 + J x_lin − J x)² = x (w JᵀJ) x − 2 w (e0 + J x_lin) J x + w (e0 + J x_lin)².
+        A measurement beyond the gate at x_lin is dropped (an outlier of the established fix).
+        """
+        sigma = self._model.sigma
+        e0 = (z - self._model.predict(sensor, x_lin)) / sigma
+        if abs(e0) > self.gate_k:
+            return
+        j = self._model.jacobian(sensor, x_lin) / sigma
+        w = float(huber_weights(np.array([e0]), self.huber_k)[0])
+        b = e0 + float(j @ x_lin)
+        self._prior.lam = self._prior.lam + w * np.outer(j, j)
+        self._prior.eta = self._prior.eta + w * b * j
+        self._prior.c += w * b * b
+        self._prior.count += 1
+
+    def _working_set(self) -> tuple[FloatArray, FloatArray]:
+        s = np.concatenate((self._win_s[: self._win_n], self._res_s[: self._res_n]))
+        z = np.concatenate((self._win_z[: self._win_n], self._res_z[: self._res_n]))
+        return s, z
+
+    # -- solve ---------------------------------------------------------------------------------
+
+    def _solve(self) -> None:
+        sensors, z = self._working_set()
+        horiz = sensors[:, :2]
+        centre = horiz.mean(axis=0)
+        spread = horiz - centre
+        scatter = spread.T @ spread / len(z)
+        evals, evecs = np.linalg.eigh(scatter)
+        baseline = 2.0 * math.sqrt(max(float(evals[-1]), 0.0))  # ~ extent along the main axis
+        if self._prior.count == 0 and baseline < self.min_baseline_m:
+            self._degenerate = True
+            self._circle_estimate(sensors, z, centre)
+            return
+        axis = evecs[:, -1]
+        prior = self._prior.as_tuple()
+        self._since_multistart += 1
+        # Multi-start on every update of the first min_gating_measurements, then every
+        # BOOTSTRAP_MULTISTART_EVERY while not established, then every multistart_every;
+        # in between, warm Gauss–Newton from the best (and the runner-up while there is one).
+        every = self.multistart_every if self._established else _BOOTSTRAP_MULTISTART_EVERY
+        if (
+            self._best is not None
+            and self._accepted > self.min_gating_measurements
+            and self._since_multistart < every
+        ):
+            self._best, self._alt = self._search.warm(sensors, z, prior, self._best, self._alt)
+        else:
+            self._since_multistart = 0
+            self._best, self._alt = self._search.multistart(
+                sensors, z, centre, axis, prior, self._best, self._alt
+            )
+        best = self._best
+        if best is None:  # pragma: no cover - both branches set it
+            raise RuntimeError("no candidate after the solve")
+        self._alt = self._search.with_mirror(sensors, z, centre, axis, prior, best, self._alt)
+        # A fix that is poorly determined in one direction (collinear sensors with the target on
+        # their line: along-track known, cross-track not) is still published with its honest,
+        # elongated covariance: replacing it by the circle estimate would throw away the
+        # along-track information (e.g. that the target is behind the vehicle).
+        self._degenerate = False
+        self._weak = self._prior.count == 0 and math.sqrt(
+            self._max_eig_cov(best.info)
+        ) > self._mean_radius(sensors, z)
+        self._publish()
+
+    def _mean_radius(self, sensors: FloatArray, z: FloatArray) -> float:
+        radii = [
+            horizontal_range_from_slant(self._model.to_range(float(zk)), float(sk[2]))
+            for sk, zk in zip(sensors, z, strict=True)
+        ]
+        return float(np.mean(radii))
+
+    def _max_eig_cov(self, info: FloatArray) -> float:
+        return float(np.linalg.eigvalsh(covariance(info, self._model.max_range_m))[-1])
+
+    def _circle_estimate(self, sensors: FloatArray, z: FloatArray, centre: FloatArray) -> None:
+        r_mean = self._mean_radius(sensors, z)
+        var = max(r_mean * r_mean, self.min_baseline_m**2)
+        self._established = False
+        self._estimate = Estimate(
+            north_m=float(centre[0]),
+            east_m=float(centre[1]),
+            cov=var * np.eye(2),
+            n_measurements=self._accepted,
+            time_s=self._time_s,
+            converged=False,
+            rejected=self._rejected_invalid + self._rejected_gated,
+            ambiguous=True,
+            alternative_ne=None,
+        )
+
+    def _publish(self) -> None:
+        best = self._best
+        if best is None:  # pragma: no cover - _solve always sets it on this path
+            return
+        cov = covariance(best.info, self._model.max_range_m)
+        alt = self._alt
+        ambiguous = alt is not None and alt.cost - best.cost < self.ambiguity_chi2
+        alternative: tuple[float, float] | None = None
+        if ambiguous and alt is not None:
+            d = alt.x - best.x
+            cov = cov + np.outer(d, d)  # 1-σ ellipse reaches the mirror point
+            alternative = (float(alt.x[0]), float(alt.x[1]))
+        # a weak fix (1-σ radius above the mean range) is published but not established: no
+        # gating, no prior folded at it, no EKF seeded from it
+        self._established = (
+            (not ambiguous) and (not self._weak) and self._accepted >= self.min_gating_measurements
+        )
+        self._estimate = Estimate(
+            north_m=float(best.x[0]),
+            east_m=float(best.x[1]),
+            cov=cov,
+            n_measurements=self._accepted,
+            time_s=self._time_s,
+            converged=best.converged and not ambiguous,
+            rejected=self._rejected_invalid + self._rejected_gated,
+            ambiguous=ambiguous,
+            alternative_ne=alternative,
+        )
