@@ -242,7 +242,7 @@ def test_stale_density_bump_triggers_a_reseed(planner: Planner) -> None:
                               velocity_ne_m_s=s.velocity_ne_m_s, estimate_ne_m=far,
                               density_params=dens.fixed_size_parameters(cfg.density.max_order),
                               previous=prev)
-    assert planner._stale(prev.split_at(t).end, nxt)
+    assert planner._guess.stale(prev.split_at(t).end, nxt)
     res = planner.plan(nxt)
     assert res.ok
     assert math.hypot(*(res.trajectory.end - far)) < math.hypot(*(prev.end - far))

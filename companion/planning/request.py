@@ -1,0 +1,47 @@
+"""What one replan takes and gives: :class:`PlanRequest` in, :class:`PlanResult` out."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from companion.maths.bernstein import FloatArray
+from companion.maths.trajectory import Trajectory
+
+__all__ = ["PlanRequest", "PlanResult"]
+
+
+@dataclass(frozen=True, slots=True)
+class PlanRequest:
+    """Everything one replan depends on, in local NED metres and seconds."""
+
+    t_start_s: float
+    position_ne_m: FloatArray
+    velocity_ne_m_s: FloatArray
+    estimate_ne_m: FloatArray
+    information: FloatArray  # 2x2 information matrix of the current estimate (inverse cov)
+    sigma_est_m: float
+    density_params: FloatArray  # (2, max_order) elevated PDF control points
+    altitude_m: float
+    previous: Trajectory | None = None
+    explore: bool = False  # fly to ``estimate_ne_m`` only (no FIM/density terms): first leg
+    measurement_sigma: float | None = None  # noise of the measurements (m or dB); None: config
+    alternative_ne: FloatArray | None = None  # mirror candidate of an ambiguous estimate
+    # first leg only: two points the leg should tell apart (rows), e.g. the two abeam points of
+    # the range circle, which a straight leg cannot; None: a leg that only flies on
+    explore_pair_ne: FloatArray | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class PlanResult:
+    """One replan's outcome: the trajectory to fly (the solution, or a fallback when ``ok`` is
+    False), Ipopt's status, wall time and iterations, the cost and each cost term's value."""
+
+    trajectory: Trajectory
+    ok: bool
+    status: str
+    solve_time_s: float
+    iterations: int
+    cost: float
+    fallback: str = ""  # "", "previous" or "brake"
+    terms: dict[str, float] = field(default_factory=dict)
+
