@@ -225,6 +225,17 @@ def test_faithful_mode_uses_the_papers_raw_terms() -> None:
     assert res.terms["density"] <= 0.0 and res.terms["fim"] <= 0.0
 
 
+def test_a_wrong_size_parameter_falls_back_instead_of_reaching_ipopt(planner: Planner) -> None:
+    """A density of the wrong order is a bad request (brake), not a CasADi error out of plan()."""
+    cfg = planner.cfg
+    req = random_request(np.random.default_rng(6), planner, cfg)
+    short = np.asarray(req.density_params)[:, :-1]
+    res = planner.plan(dataclasses.replace(req, density_params=short))
+    assert not res.ok and res.fallback == "brake"
+    assert res.status.startswith("bad request: dens must have")
+    check_trajectory(res.trajectory, cfg, req, boundary=False)
+
+
 def test_stale_density_bump_triggers_a_reseed(planner: Planner) -> None:
     """A warm start that ends where the density has decayed (estimates moved away) is replaced
     by a straight line to the estimate (the issue's known trap)."""

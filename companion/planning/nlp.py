@@ -235,11 +235,16 @@ class PlannerNlp:
         """The parameter vector from one value per name of :data:`PARAMETERS`.
 
         Each value is flattened column-major (CasADi's order), so a matrix is passed as it is.
+        ``ValueError`` when a value has not as many entries as its shape in ``parameter_shapes``.
         """
         if set(values) != set(PARAMETERS):
             raise TypeError(f"parameters takes exactly {PARAMETERS}, got {tuple(values)}")
-        return np.concatenate([np.asarray(values[name], float).reshape(-1, order="F")
-                               for name in PARAMETERS])
+        flat = [np.asarray(values[name], float).reshape(-1, order="F") for name in PARAMETERS]
+        for name, v in zip(PARAMETERS, flat, strict=True):
+            rows, cols = self.parameter_shapes[name]
+            if v.size != rows * cols:
+                raise ValueError(f"{name} must have {rows * cols} values ({rows} x {cols}), got {v.size}")
+        return np.concatenate(flat)
 
 
 def build_nlp(cfg: Config) -> PlannerNlp:
