@@ -44,7 +44,7 @@ def test_the_tree_keeps_its_contracts(tmp_path: Path) -> None:
 @pytest.mark.usefixtures("lint_available")
 @pytest.mark.parametrize(("module", "line", "contract"), [
     ("companion/maths/bernstein.py", "import pymavlink", "pymavlink only in companion.mavlink"),
-    ("companion/estimation/estimator.py", "import asyncio", "pure layers"),
+    ("companion/estimation/least_squares.py", "import asyncio", "pure layers"),
     ("companion/planning/__init__.py", "import companion.app.mission", "companion layers"),
     ("sitl_mock/geo.py", "import companion.errors", "sitl_mock independent of companion"),
 ])
