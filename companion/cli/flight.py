@@ -194,7 +194,8 @@ def mock_process(flavour: str, port: int, target: tuple[float, float], seed: int
     setpoint.
     """
     cmd = [sys.executable, "-m", "sitl_mock.cli", "--flavor", flavour,
-           "--connect", f"udpout:127.0.0.1:{port}", f"--target={target[0]},{target[1]}", "--seed", str(seed), "--sigma", str(sigma),
+           "--connect", f"udpout:127.0.0.1:{port}", f"--target={target[0]},{target[1]}",
+           "--seed", str(seed), "--sigma", str(sigma),
            "--stats-json", str(stats_path), "--log-level", "warning", *(extra or [])]
     with open(stats_path.with_name("mock_stderr.log"), "wb") as err:
         # a session of its own: a Ctrl-C at the terminal goes to the companion, which stops the
