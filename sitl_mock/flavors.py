@@ -96,6 +96,14 @@ def mode_by_name(flavor: Flavor, name: str) -> ModeSpec | None:
     return None
 
 
+def mode_named(flavor: Flavor, name: str) -> ModeSpec:
+    """A mode the mock's own code names; KeyError if the table lacks it (a bug, not input)."""
+    spec = mode_by_name(flavor, name)
+    if spec is None:  # pragma: no cover - table constant
+        raise KeyError(name)
+    return spec
+
+
 def mode_by_custom(flavor: Flavor, custom_mode: int) -> ModeSpec | None:
     if flavor is Flavor.PX4:
         main, sub = px4_split(custom_mode)

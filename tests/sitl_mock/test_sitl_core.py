@@ -199,7 +199,7 @@ def test_ardupilot_params_c_cast_encoding_and_unknown_ignored() -> None:
     v = h.take("PARAM_VALUE")[0]
     assert v.param_value == 1.0 and v.param_type == M.MAV_PARAM_TYPE_INT8
     h.send(h.tx.param_set_encode(1, 1, b"WPNAV_SPEED", 800.0, M.MAV_PARAM_TYPE_REAL32))
-    assert h.ap._limits.max_speed_h_m_s == pytest.approx(8.0)
+    assert h.ap.limits.max_speed_h_m_s == pytest.approx(8.0)
     h.take()
     h.send(h.tx.param_request_read_encode(1, 1, b"NO_SUCH_PARAM", -1))
     h.send(h.tx.param_request_read_encode(1, 1, b"", 0))

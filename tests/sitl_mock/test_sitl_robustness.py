@@ -124,7 +124,7 @@ def test_a_raising_command_handler_answers_failed_once_and_is_logged_once(
     def boom(cmd: Any) -> int:
         raise RuntimeError("handler bug")
 
-    h.ap._handlers[M.MAV_CMD_NAV_LAND] = boom
+    h.ap._commands.handlers[M.MAV_CMD_NAV_LAND] = boom
     with caplog.at_level("WARNING", logger="sitl_mock.autopilot"):
         assert h.command(M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_FAILED
         assert h.command(M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_FAILED
@@ -140,7 +140,7 @@ def test_a_raising_message_handler_does_not_stop_the_rest_of_the_datagram() -> N
     def boom(msg: Any, now_s: float) -> None:
         raise RuntimeError("handler bug")
 
-    h.ap._on_param_request_list = boom  # type: ignore[method-assign]
+    h.ap._message_handlers["PARAM_REQUEST_LIST"] = boom
     frames = (bytes(h.tx.param_request_list_encode(1, 1).pack(h.tx))
               + bytes(h.tx.command_long_encode(1, 1, M.MAV_CMD_NAV_LAND, 0,
                                                0, 0, 0, 0, 0, 0, 0).pack(h.tx)))

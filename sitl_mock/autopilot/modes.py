@@ -1,0 +1,188 @@
+"""Flight-mode changes and failsafes.
+
+`Modes`: mode requests (DO_SET_MODE, SET_MODE, NAV_LAND, NAV_RETURN_TO_LAUNCH) and their
+refusals (a mode that needs a position without one; PX4's OFFBOARD without a setpoint stream),
+answered as each flavor answers; the pilot's mode switch, which no check stops.
+`Failsafes`: the position estimate (home is set when it first becomes valid; losing it while
+flying in a position mode lands: PX4 Descend after COM_POS_FS_DELAY, ArduPilot LAND at once) and
+PX4's offboard loss (a setpoint gap over COM_OF_LOSS_T acts per COM_OBL_RC_ACT).
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from sitl_mock.autopilot.commands import Arming, Command, iparam
+from sitl_mock.autopilot.guidance import Guidance
+from sitl_mock.autopilot.telemetry import Telemetry
+from sitl_mock.autopilot.vehicle import Vehicle
+from sitl_mock.config import Flavor
+from sitl_mock.flavors import PX4_DESCEND, Behaviour, ModeSpec, mode_by_custom, mode_by_name, mode_named
+
+log = logging.getLogger(__name__)
+
+M = mavlink2
+
+
+class Modes:
+    """Mode requests from the link and from the pilot."""
+
+    def __init__(self, vehicle: Vehicle, guidance: Guidance) -> None:
+        self._v = vehicle
+        self._guidance = guidance
+
+    def _refusal(self, spec: ModeSpec | None, now_s: float) -> str | None:
+        """None if the mode may be entered now, else the reason."""
+        if spec is None:
+            return "unsupported mode"
+        if spec.needs_position and not self._v.position_valid(now_s):
+            return "no position estimate"
+        if self._v.is_px4 and spec.name == "OFFBOARD" and not (
+                self._guidance.offboard_stream_ok(now_s)):
+            return "no offboard setpoint stream"
+        return None
+
+    def request(self, spec: ModeSpec | None, now_s: float) -> int:
+        """A mode change asked over the link: the MAV_RESULT, with a STATUSTEXT if refused."""
+        v = self._v
+        reason = self._refusal(spec, now_s)
+        if reason is not None:
+            name = spec.name if spec else "?"
+            if v.is_px4:
+                v.statustext(M.MAV_SEVERITY_CRITICAL, f"Switching to {name} denied: {reason}")
+                return M.MAV_RESULT_TEMPORARILY_REJECTED
+            v.statustext(M.MAV_SEVERITY_WARNING, f"Flight mode change failed: {reason}")
+            return M.MAV_RESULT_FAILED
+        assert spec is not None
+        if spec != v.mode:
+            self._guidance.enter_mode(spec)
+        return M.MAV_RESULT_ACCEPTED
+
+    def set_pilot_mode(self, name: str) -> bool:
+        """The pilot flips the mode switch: no checks, as RC wins."""
+        spec = mode_by_name(self._v.flavor, name)
+        if spec is None:
+            log.warning("pilot mode change: unknown mode %r", name)
+            return False
+        log.info("pilot mode change to %s at t=%.2f", spec.name, self._v.t_s)
+        self._guidance.enter_mode(spec)
+        return True
+
+    def on_set_mode(self, msg: Any, now_s: float) -> None:
+        v = self._v
+        if not v.for_us(msg.target_system):
+            return
+        if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            result = self.request(mode_by_custom(v.flavor, msg.custom_mode), now_s)
+        else:
+            result = M.MAV_RESULT_DENIED
+        # ArduPilot acks SET_MODE with command = message id 11; PX4 turns it into a
+        # DO_SET_MODE vehicle command, and its commander acks that (command 176)
+        command = M.MAV_CMD_DO_SET_MODE if v.is_px4 else M.MAVLINK_MSG_ID_SET_MODE
+        v.send(v.mav.command_ack_encode(command, result, 0, 0,
+                                        msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def cmd_land(self, cmd: Command) -> int:
+        v = self._v
+        return self.request(mode_named(Flavor.PX4, "AUTO.LAND") if v.is_px4
+                            else mode_named(Flavor.ARDUPILOT, "LAND"), v.t_s)
+
+    def cmd_rtl(self, cmd: Command) -> int:
+        v = self._v
+        if v.home_ned is None:
+            return v.deny("Return denied: no home position")
+        return self.request(mode_named(Flavor.PX4, "AUTO.RTL") if v.is_px4
+                            else mode_named(Flavor.ARDUPILOT, "RTL"), v.t_s)
+
+    def cmd_do_set_mode(self, cmd: Command) -> int:
+        v = self._v
+        base = iparam(cmd, 0)
+        if not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return M.MAV_RESULT_DENIED
+        if v.is_px4:
+            main, sub = iparam(cmd, 1), iparam(cmd, 2)
+            custom = (sub << 24) | (main << 16)
+        else:
+            custom = iparam(cmd, 1)
+        return self.request(mode_by_custom(v.flavor, custom), v.t_s)
+
+
+class Failsafes:
+    """The position estimate's transitions and PX4's offboard-loss timer."""
+
+    def __init__(self, vehicle: Vehicle, guidance: Guidance, arming: Arming,
+                 telemetry: Telemetry) -> None:
+        self._v = vehicle
+        self._guidance = guidance
+        self._arming = arming
+        self._telemetry = telemetry
+        self.boot()
+
+    def boot(self) -> None:
+        self._was_pos_valid = False
+        self._pos_lost_t: float | None = None  # GPS loss: when the position went invalid
+
+    def check_position(self, now_s: float) -> None:
+        v = self._v
+        valid = v.position_valid(now_s)
+        if valid and not self._was_pos_valid:
+            if v.home_ned is None:
+                p = v.state.pos_ned_m
+                v.home_ned = (p[0], p[1], 0.0 if v.state.on_ground else p[2])
+                if not v.is_px4:  # ArduPilot announces origin and home once
+                    v.statustext(M.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
+                    self._telemetry.send_origin_and_home()
+        elif not valid and self._was_pos_valid and v.gps_lost(now_s):
+            self._pos_lost_t = now_s
+        if valid:
+            self._pos_lost_t = None
+        elif self._pos_lost_t is not None and (  # PX4 waits COM_POS_FS_DELAY, ArduPilot does not
+                not v.is_px4 or now_s - self._pos_lost_t >= v.params.get("COM_POS_FS_DELAY")):
+            self._pos_lost_t = None
+            self._position_lost()
+        self._was_pos_valid = valid
+
+    def _position_lost(self) -> None:
+        v = self._v
+        flying = v.armed and not v.state.on_ground
+        if not flying or v.mode.behaviour in (Behaviour.ALT_HOLD, Behaviour.DESCEND):
+            return
+        if v.is_px4:
+            v.statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe activated: no position, Descend")
+            self._guidance.enter_mode(PX4_DESCEND)
+        else:
+            v.statustext(M.MAV_SEVERITY_CRITICAL, "EKF Failsafe: changed to LAND mode")
+            land = mode_named(Flavor.ARDUPILOT, "LAND")
+            self._guidance.enter_mode(ModeSpec(land.name, land.custom_mode, Behaviour.DESCEND,
+                                               False, land.base_flags))
+
+    def check_offboard(self, now_s: float) -> None:
+        v = self._v
+        if v.is_px4 and v.mode.name == "OFFBOARD":
+            sp = self._guidance.setpoint
+            last = sp.t_s if sp is not None else v.mode_t
+            if now_s - last > v.params.get("COM_OF_LOSS_T"):
+                self._offboard_lost()
+
+    def _offboard_lost(self) -> None:
+        v = self._v
+        action = int(v.params.get("COM_OBL_RC_ACT"))
+        names = {3: "AUTO.RTL", 4: "AUTO.LAND", 5: "AUTO.LOITER"}
+        if action in names and v.home_ned is None and action == 3:
+            action = 4
+        if action in names:
+            spec = mode_named(Flavor.PX4, names[action])
+            what = {3: "Return", 4: "Land", 5: "Hold"}[action]
+        elif action in (6, 7):
+            spec = mode_named(Flavor.PX4, "AUTO.LOITER")
+            what = "Terminate" if action == 6 else "Disarm"
+        else:  # 0 Position, 1 Altitude, 2 Manual: all need RC; without RC PX4 ends in Descend
+            spec, what = PX4_DESCEND, "Descend"
+        v.statustext(M.MAV_SEVERITY_CRITICAL,
+                     f"Failsafe activated: no offboard signal, {what}")
+        self._guidance.enter_mode(spec)
+        if action in (6, 7) and v.armed:
+            self._arming.disarm("failsafe")
