@@ -5,7 +5,7 @@ Independent of `companion` by design: it must not import it.
 
 from sitl_mock.autopilot import MockAutopilot, Setpoint
 from sitl_mock.beacon import Beacon, BeaconSample
-from sitl_mock.config import BeaconConfig, BeaconKind, FaultConfig, Flavor, MockConfig, Window
+from sitl_mock.config import BeaconConfig, BeaconKind, FaultConfig, Flavour, MockConfig, Window
 from sitl_mock.geo import GeoPoint
 from sitl_mock.runner import MockSitl, MockSitlThread
 from sitl_mock.sim import Simulation
@@ -17,7 +17,7 @@ __all__ = [
     "BeaconKind",
     "BeaconSample",
     "FaultConfig",
-    "Flavor",
+    "Flavour",
     "GapStats",
     "GeoPoint",
     "MockAutopilot",

@@ -14,8 +14,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from sitl_mock.config import BeaconConfig, BeaconKind, FaultConfig, Flavor, MockConfig, Window
-from sitl_mock.flavors import mode_by_name
+from sitl_mock.config import BeaconConfig, BeaconKind, FaultConfig, Flavour, MockConfig, Window
+from sitl_mock.flavours import mode_by_name
 from sitl_mock.geo import GeoPoint, geodetic_to_ned
 from sitl_mock.params import ARDUPILOT_PARAMS, PX4_PARAMS, value_error
 from sitl_mock.runner import MockSitl
@@ -63,13 +63,13 @@ class ParamArgError(ValueError):
     """A --param that names an unknown parameter or a value it cannot hold."""
 
 
-def _check_params(flavor: Flavor, params: list[tuple[str, str]]) -> dict[str, float]:
-    specs = {s.name: s for s in (PX4_PARAMS if flavor is Flavor.PX4 else ARDUPILOT_PARAMS)}
+def _check_params(flavour: Flavour, params: list[tuple[str, str]]) -> dict[str, float]:
+    specs = {s.name: s for s in (PX4_PARAMS if flavour is Flavour.PX4 else ARDUPILOT_PARAMS)}
     out: dict[str, float] = {}
     for name, text in params:
         spec = specs.get(name)
         if spec is None:
-            raise ParamArgError(f"--param {name}: unknown {flavor.value} parameter")
+            raise ParamArgError(f"--param {name}: unknown {flavour.value} parameter")
         try:
             value = float(text)
         except ValueError:
@@ -117,7 +117,8 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="sitl-mock", description=__doc__)
-    p.add_argument("--flavor", choices=[f.value for f in Flavor], default="px4")
+    p.add_argument("--flavour", "--flavor", choices=[f.value for f in Flavour], default="px4",
+                   help="autopilot behaviour (--flavor is the same option)")
     p.add_argument("--connect", required=True,
                    help="udpout:HOST:PORT | udpin:HOST:PORT | tcpin:HOST:PORT | tcp:HOST:PORT")
     p.add_argument("--home", default="46.55,7.98,2000",
@@ -175,8 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args: argparse.Namespace) -> MockConfig:
-    flavor = Flavor(args.flavor)
-    params = _check_params(flavor, args.param)
+    flavour = Flavour(args.flavour)
+    params = _check_params(flavour, args.param)
     lat, lon, alt = _floats(args.home, 3, "--home")
     home = GeoPoint(lat, lon, alt)
     start_n, start_e = _floats(args.start, 2, "--start")
@@ -189,8 +190,8 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
         n, e, _ = geodetic_to_ned(home, GeoPoint(tlat, tlon, alt))
         target = (n, e)
     for _, mode in args.pilot_mode_change:
-        if mode_by_name(flavor, mode) is None:
-            raise ValueError(f"--pilot-mode-change: unknown {flavor.value} mode {mode!r}")
+        if mode_by_name(flavour, mode) is None:
+            raise ValueError(f"--pilot-mode-change: unknown {flavour.value} mode {mode!r}")
     beacon = None
     if args.beacon != "none":
         kind = BeaconKind(args.beacon)
@@ -217,7 +218,7 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
                          gps_loss=tuple(args.gps_loss),
                          pilot_mode_changes=tuple(args.pilot_mode_change),
                          reboot_at_s=tuple(args.reboot_at))
-    return MockConfig(flavor=flavor, home=home, target_ned_m=target,
+    return MockConfig(flavour=flavour, home=home, target_ned_m=target,
                       start_ned_m=(start_n, start_e), seed=args.seed,
                       speedup=args.speedup, ekf_delay_s=args.ekf_delay,
                       max_speed_m_s=args.max_speed, max_accel_m_s2=args.max_accel,
@@ -241,7 +242,7 @@ async def run(config: MockConfig, url: str, duration_s: float | None,
     sitl = MockSitl(config, url)
     await sitl.start()
     host, port = sitl.local_address
-    print(f"sitl-mock {config.flavor.value} {url} local {host}:{port} "
+    print(f"sitl-mock {config.flavour.value} {url} local {host}:{port} "
           f"target N={config.target_ned_m[0]:.2f} E={config.target_ned_m[1]:.2f}", flush=True)
     try:
         if duration_s is None:

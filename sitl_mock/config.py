@@ -10,7 +10,7 @@ from sitl_mock.geo import GeoPoint
 from sitl_mock.signing import SigningConfig
 
 
-class Flavor(Enum):
+class Flavour(Enum):
     PX4 = "px4"
     ARDUPILOT = "ardupilot"
 
@@ -99,7 +99,7 @@ class FaultConfig:
 
 @dataclass(frozen=True, slots=True)
 class MockConfig:
-    flavor: Flavor = Flavor.PX4
+    flavour: Flavour = Flavour.PX4
     home: GeoPoint = GeoPoint(46.55, 7.98, 2000.0)  # the local NED origin (= the EKF origin)
     target_ned_m: tuple[float, float] = (18.0, -12.0)  # from the origin
     start_ned_m: tuple[float, float] = (0.0, 0.0)  # where the vehicle stands at boot (N, E)
@@ -132,4 +132,4 @@ class MockConfig:
     def effective_ekf_delay_s(self) -> float:
         if self.ekf_delay_s is not None:
             return self.ekf_delay_s
-        return 1.0 if self.flavor is Flavor.PX4 else 3.0
+        return 1.0 if self.flavour is Flavour.PX4 else 3.0

@@ -2,7 +2,7 @@
 
 In-process, from async code:
 
-    async with MockSitl(MockConfig(flavor=Flavor.PX4), "udpout:127.0.0.1:14540") as sitl:
+    async with MockSitl(MockConfig(flavour=Flavour.PX4), "udpout:127.0.0.1:14540") as sitl:
         ...                         # sitl.stats(), sitl.autopilot, sitl.local_address
 
 From sync code (e.g. a pymavlink test), the same in a background thread:
@@ -88,7 +88,7 @@ class MockSitl:
         await self._transport.start()
         self._clock = SimClock(self.config.speedup)
         self._task = asyncio.create_task(self._run(), name="sitl-mock")
-        log.info("sitl_mock %s on %s (local %s:%d), speedup %g", self.config.flavor.value,
+        log.info("sitl_mock %s on %s (local %s:%d), speedup %g", self.config.flavour.value,
                  self._transport.endpoint.kind, *self.local_address, self.config.speedup)
 
     async def _run(self) -> None:

@@ -42,7 +42,7 @@ class BoundingBox:
 
 @dataclass(frozen=True, slots=True)
 class MockStats:
-    flavor: str
+    flavour: str
     sim_time_s: float
     target_ned_m: Vec3
     setpoints_received: int
@@ -69,7 +69,8 @@ class MockStats:
     final_position_ned_m: Vec3
 
     def to_json_dict(self) -> dict[str, object]:
-        d = asdict(self)
+        # the stats format (version 1) names the flavour's key "flavor"
+        d = {("flavor" if k == "flavour" else k): v for k, v in asdict(self).items()}
         d["type_masks"] = {str(k): v for k, v in self.type_masks.items()}
         d["format_version"] = STATS_FORMAT_VERSION
         return d
@@ -138,7 +139,7 @@ class StatsRecorder:
             self.hb_gaps.append(t_s - self.last_hb_t)
         self.last_hb_t = t_s
 
-    def snapshot(self, *, flavor: str, sim_time_s: float, target_ned_m: Vec3,
+    def snapshot(self, *, flavour: str, sim_time_s: float, target_ned_m: Vec3,
                  final_position_ned_m: Vec3) -> MockStats:
         bbox = None
         if self.bbox_min is not None and self.bbox_max is not None:
@@ -147,7 +148,7 @@ class StatsRecorder:
             hi = tuple(x if math.isfinite(x) else 0.0 for x in self.bbox_max)
             bbox = BoundingBox((lo[0], lo[1], lo[2]), (hi[0], hi[1], hi[2]))
         return MockStats(
-            flavor=flavor,
+            flavour=flavour,
             sim_time_s=sim_time_s,
             target_ned_m=target_ned_m,
             setpoints_received=self.setpoints_received,

@@ -42,7 +42,7 @@ from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.events import Heartbeat, ParamValue
 from companion.mavlink.signing import SigningSpec, timestamp_from_unix
 from sitl_mock.autopilot import MockAutopilot
-from sitl_mock.config import Flavor, MockConfig
+from sitl_mock.config import Flavour, MockConfig
 from sitl_mock.signing import SigningConfig
 
 FIXED_UNIX_S = 1_750_000_000.0  # the receivers' wall clock: runs are reproducible
@@ -269,7 +269,7 @@ class CompanionReceiver:
 
 def flying_mock(signing: SigningConfig | None) -> MockAutopilot:
     """A PX4-flavour mock hovering at 10 m in OFFBOARD on a position setpoint."""
-    ap = MockAutopilot(MockConfig(flavor=Flavor.PX4, ekf_delay_s=0.5, beacon=None, signing=signing))
+    ap = MockAutopilot(MockConfig(flavour=Flavour.PX4, ekf_delay_s=0.5, beacon=None, signing=signing))
     tx = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     if signing is not None:
         tx.signing.secret_key = signing.key

@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl_mock.autopilot.guidance import Guidance
 from sitl_mock.autopilot.vehicle import Vehicle
-from sitl_mock.flavors import Behaviour
+from sitl_mock.flavours import Behaviour
 
 log = logging.getLogger(__name__)
 

@@ -3,7 +3,7 @@ flight controller tracks.
 
 Setpoints: SET_POSITION_TARGET_LOCAL_NED in LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED and
 BODY_OFFSET_NED; SET_POSITION_TARGET_GLOBAL_INT in the GLOBAL frames, converted to local NED;
-type_mask ignore bits per flavor; non-finite and unsupported-frame setpoints counted and not
+type_mask ignore bits per flavour; non-finite and unsupported-frame setpoints counted and not
 flown; the stream's liveness for PX4's OFFBOARD rules. Targets: the position held, the altitude
 held, the takeoff altitude and the RTL phase, all re-captured when a mode is entered
 (`enter_mode`). `reference()` turns mode, targets and setpoint into a `dynamics.Reference`.
@@ -19,9 +19,9 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl_mock.autopilot.vehicle import Vehicle
-from sitl_mock.config import Flavor
+from sitl_mock.config import Flavour
 from sitl_mock.dynamics import NAN3, Limits, Reference, Vec3
-from sitl_mock.flavors import Behaviour, ModeSpec, mode_named
+from sitl_mock.flavours import Behaviour, ModeSpec, mode_named
 from sitl_mock.geo import GeoPoint, geodetic_to_ned
 
 log = logging.getLogger(__name__)
@@ -113,7 +113,7 @@ class Guidance:
 
     def start_px4_takeoff(self, z_m: float) -> None:
         """AUTO.TAKEOFF: climb to down = z_m, then AUTO.LOITER."""
-        self.enter_mode(mode_named(Flavor.PX4, "AUTO.TAKEOFF"))
+        self.enter_mode(mode_named(Flavour.PX4, "AUTO.TAKEOFF"))
         self._takeoff_z = z_m
 
     def start_guided_takeoff(self, z_m: float) -> None:
@@ -277,7 +277,7 @@ class Guidance:
             z_to = self._takeoff_z
             assert z_to is not None
             if abs(p[2] - z_to) < TAKEOFF_DONE_TOL_M:
-                self.enter_mode(mode_named(Flavor.PX4, "AUTO.LOITER"))
+                self.enter_mode(mode_named(Flavour.PX4, "AUTO.LOITER"))
                 self._hold_pos = (p[0], p[1], z_to)
                 return Reference.hold(self._hold_pos), limits
             tko = v.params.get("MPC_TKO_SPEED")

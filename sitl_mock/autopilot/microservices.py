@@ -2,7 +2,7 @@
 
 `Missions`: download answered (PX4 no items; ArduPilot one, item 0 = home, as ArduPilot does),
 uploads refused except an empty one (see README, "Missions"). `Parameters`: PARAM_REQUEST_LIST,
-PARAM_REQUEST_READ and PARAM_SET answered with PARAM_VALUE in the flavor's encoding; unknown
+PARAM_REQUEST_READ and PARAM_SET answered with PARAM_VALUE in the flavour's encoding; unknown
 names get no answer. `Timesync`: TIMESYNC requests answered with the boot clock.
 """
 

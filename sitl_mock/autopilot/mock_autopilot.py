@@ -26,9 +26,9 @@ from sitl_mock.autopilot.microservices import Missions, Parameters, Timesync
 from sitl_mock.autopilot.modes import Failsafes, Modes
 from sitl_mock.autopilot.telemetry import Telemetry
 from sitl_mock.autopilot.vehicle import Vehicle
-from sitl_mock.config import Flavor, MockConfig
+from sitl_mock.config import Flavour, MockConfig
 from sitl_mock.dynamics import Limits, State, Vec3
-from sitl_mock.flavors import ModeSpec
+from sitl_mock.flavours import ModeSpec
 from sitl_mock.params import ParamTable
 from sitl_mock.signing import Signer
 from sitl_mock.stats import MockStats
@@ -170,7 +170,7 @@ class MockAutopilot:
 
     def stats(self, target_ned_m: Vec3 = (math.nan, math.nan, 0.0)) -> MockStats:
         v = self._vehicle
-        return v.recorder.snapshot(flavor=v.flavor.value, sim_time_s=v.t_s,
+        return v.recorder.snapshot(flavour=v.flavour.value, sim_time_s=v.t_s,
                                    target_ned_m=target_ned_m,
                                    final_position_ned_m=v.state.pos_ned_m)
 
@@ -204,8 +204,8 @@ class MockAutopilot:
         return self._vehicle.config
 
     @property
-    def flavor(self) -> Flavor:
-        return self._vehicle.flavor
+    def flavour(self) -> Flavour:
+        return self._vehicle.flavour
 
     @property
     def is_px4(self) -> bool:

@@ -2,7 +2,7 @@
 
 `Modes`: mode requests (DO_SET_MODE, SET_MODE, NAV_LAND, NAV_RETURN_TO_LAUNCH) and their
 refusals (a mode that needs a position without one; PX4's OFFBOARD without a setpoint stream),
-answered as each flavor answers; the pilot's mode switch, which no check stops.
+answered as each flavour answers; the pilot's mode switch, which no check stops.
 `Failsafes`: the position estimate (home is set when it first becomes valid; losing it while
 flying in a position mode lands: PX4 Descend after COM_POS_FS_DELAY, ArduPilot LAND at once) and
 PX4's offboard loss (a setpoint gap over COM_OF_LOSS_T acts per COM_OBL_RC_ACT).
@@ -19,8 +19,8 @@ from sitl_mock.autopilot.commands import Arming, Command, iparam
 from sitl_mock.autopilot.guidance import Guidance
 from sitl_mock.autopilot.telemetry import Telemetry
 from sitl_mock.autopilot.vehicle import Vehicle
-from sitl_mock.config import Flavor
-from sitl_mock.flavors import PX4_DESCEND, Behaviour, ModeSpec, mode_by_custom, mode_by_name, mode_named
+from sitl_mock.config import Flavour
+from sitl_mock.flavours import PX4_DESCEND, Behaviour, ModeSpec, mode_by_custom, mode_by_name, mode_named
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +63,7 @@ class Modes:
 
     def set_pilot_mode(self, name: str) -> bool:
         """The pilot flips the mode switch: no checks, as RC wins."""
-        spec = mode_by_name(self._v.flavor, name)
+        spec = mode_by_name(self._v.flavour, name)
         if spec is None:
             log.warning("pilot mode change: unknown mode %r", name)
             return False
@@ -76,7 +76,7 @@ class Modes:
         if not v.for_us(msg.target_system):
             return
         if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            result = self.request(mode_by_custom(v.flavor, msg.custom_mode), now_s)
+            result = self.request(mode_by_custom(v.flavour, msg.custom_mode), now_s)
         else:
             result = M.MAV_RESULT_DENIED
         # ArduPilot acks SET_MODE with command = message id 11; PX4 turns it into a
@@ -87,15 +87,15 @@ class Modes:
 
     def cmd_land(self, cmd: Command) -> int:
         v = self._v
-        return self.request(mode_named(Flavor.PX4, "AUTO.LAND") if v.is_px4
-                            else mode_named(Flavor.ARDUPILOT, "LAND"), v.t_s)
+        return self.request(mode_named(Flavour.PX4, "AUTO.LAND") if v.is_px4
+                            else mode_named(Flavour.ARDUPILOT, "LAND"), v.t_s)
 
     def cmd_rtl(self, cmd: Command) -> int:
         v = self._v
         if v.home_ned is None:
             return v.deny("Return denied: no home position")
-        return self.request(mode_named(Flavor.PX4, "AUTO.RTL") if v.is_px4
-                            else mode_named(Flavor.ARDUPILOT, "RTL"), v.t_s)
+        return self.request(mode_named(Flavour.PX4, "AUTO.RTL") if v.is_px4
+                            else mode_named(Flavour.ARDUPILOT, "RTL"), v.t_s)
 
     def cmd_do_set_mode(self, cmd: Command) -> int:
         v = self._v
@@ -107,7 +107,7 @@ class Modes:
             custom = (sub << 24) | (main << 16)
         else:
             custom = iparam(cmd, 1)
-        return self.request(mode_by_custom(v.flavor, custom), v.t_s)
+        return self.request(mode_by_custom(v.flavour, custom), v.t_s)
 
 
 class Failsafes:
@@ -155,7 +155,7 @@ class Failsafes:
             self._guidance.enter_mode(PX4_DESCEND)
         else:
             v.statustext(M.MAV_SEVERITY_CRITICAL, "EKF Failsafe: changed to LAND mode")
-            land = mode_named(Flavor.ARDUPILOT, "LAND")
+            land = mode_named(Flavour.ARDUPILOT, "LAND")
             self._guidance.enter_mode(ModeSpec(land.name, land.custom_mode, Behaviour.DESCEND,
                                                False, land.base_flags))
 
@@ -174,10 +174,10 @@ class Failsafes:
         if action in names and v.home_ned is None and action == 3:
             action = 4
         if action in names:
-            spec = mode_named(Flavor.PX4, names[action])
+            spec = mode_named(Flavour.PX4, names[action])
             what = {3: "Return", 4: "Land", 5: "Hold"}[action]
         elif action in (6, 7):
-            spec = mode_named(Flavor.PX4, "AUTO.LOITER")
+            spec = mode_named(Flavour.PX4, "AUTO.LOITER")
             what = "Terminate" if action == 6 else "Disarm"
         else:  # 0 Position, 1 Altitude, 2 Manual: all need RC; without RC PX4 ends in Descend
             spec, what = PX4_DESCEND, "Descend"

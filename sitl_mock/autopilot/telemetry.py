@@ -2,7 +2,7 @@
 
 The message builders (HEARTBEAT, SYS_STATUS, positions, GPS, estimator status, AUTOPILOT_VERSION,
 ...), each returning None while it has nothing to report (e.g. no position yet); the streams
-with their intervals (each flavor's defaults, SET_MESSAGE_INTERVAL, ArduPilot's
+with their intervals (each flavour's defaults, SET_MESSAGE_INTERVAL, ArduPilot's
 REQUEST_DATA_STREAM groups); the commands that read or request them (GET_MESSAGE_INTERVAL,
 REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES).
 """
@@ -148,7 +148,7 @@ class Telemetry:
         self.boot(0.0)
 
     def boot(self, t_s: float) -> None:
-        """The flavor's default streams, the first of each due at t_s."""
+        """The flavour's default streams, the first of each due at t_s."""
         defaults = PX4_DEFAULT_STREAMS_HZ if self._v.is_px4 else AP_DEFAULT_STREAMS_HZ
         self._streams: dict[int, _Stream] = {
             mid: _Stream(1.0 / hz, t_s) for mid, hz in defaults.items()

@@ -1,6 +1,6 @@
 """The state the parts of the mock autopilot share, and the one way out.
 
-`Vehicle` holds what the parts read from one another: the configuration and flavor, the
+`Vehicle` holds what the parts read from one another: the configuration and flavour, the
 parameters and the speed limits derived from them, the simulated clock, the physical state,
 arming, the flight mode, home and the landed state. It also holds the outgoing side: the frames
 queued for the wire (`send`, `statustext`) and the follow-ups of the COMMAND_ACK being answered.
@@ -16,9 +16,9 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from sitl_mock.config import Flavor, MockConfig
+from sitl_mock.config import Flavour, MockConfig
 from sitl_mock.dynamics import Limits, State, Vec3
-from sitl_mock.flavors import ARDUPILOT_MODES, ModeSpec, mode_named
+from sitl_mock.flavours import ARDUPILOT_MODES, ModeSpec, mode_named
 from sitl_mock.geo import GeoPoint, ned_to_geodetic
 from sitl_mock.params import ARDUPILOT_PARAMS, PX4_PARAMS, ParamEncoding, ParamTable
 from sitl_mock.signing import Signer
@@ -30,10 +30,10 @@ M = mavlink2
 
 
 def param_table(config: MockConfig) -> ParamTable:
-    """The flavor's parameter table with the configured overrides (--max-speed and
+    """The flavour's parameter table with the configured overrides (--max-speed and
     --max-accel set the speed and acceleration parameters unless --param names them);
-    ValueError on a name the flavor does not have."""
-    is_px4 = config.flavor is Flavor.PX4
+    ValueError on a name the flavour does not have."""
+    is_px4 = config.flavour is Flavour.PX4
     encoding = ParamEncoding.BYTEWISE if is_px4 else ParamEncoding.C_CAST
     overrides = dict(config.params)
     if config.max_speed_m_s is not None:
@@ -45,7 +45,7 @@ def param_table(config: MockConfig) -> ParamTable:
     specs = PX4_PARAMS if is_px4 else ARDUPILOT_PARAMS
     unknown = sorted(set(overrides) - {s.name for s in specs})
     if unknown:
-        raise ValueError(f"unknown {config.flavor.value} parameter(s): {', '.join(unknown)}")
+        raise ValueError(f"unknown {config.flavour.value} parameter(s): {', '.join(unknown)}")
     return ParamTable(specs, encoding, overrides)
 
 
@@ -54,8 +54,8 @@ class Vehicle:
 
     def __init__(self, config: MockConfig, rng: np.random.Generator) -> None:
         self.config = config
-        self.flavor = config.flavor
-        self.is_px4 = config.flavor is Flavor.PX4
+        self.flavour = config.flavour
+        self.is_px4 = config.flavour is Flavour.PX4
         self.rng = rng
         self.mav = M.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
         self.mav.robust_parsing = True
@@ -78,7 +78,7 @@ class Vehicle:
         self.boot_t = t_s
         self.armed = False
         self.arm_t = 0.0
-        self.mode: ModeSpec = (mode_named(self.flavor, "AUTO.LOITER") if self.is_px4
+        self.mode: ModeSpec = (mode_named(self.flavour, "AUTO.LOITER") if self.is_px4
                                else ARDUPILOT_MODES[0])
         self.mode_t = t_s
         self.home_ned: Vec3 | None = None

@@ -27,7 +27,7 @@ from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.events import Heartbeat, LocalPosition
 from companion.mavlink.link import Link
 from companion.mavlink.signing import SigningSpec, load_key, spec_from_config, timestamp_from_unix
-from sitl_mock import Flavor, MockConfig, MockSitl, MockSitlThread
+from sitl_mock import Flavour, MockConfig, MockSitl, MockSitlThread
 from sitl_mock.signing import SigningConfig, read_key_file
 
 KEY = hashlib.sha256(b"beacon-search test key").digest()
@@ -207,7 +207,7 @@ class Client:
 
 
 def test_spoofing_clients_cannot_move_the_mock_a_signed_one_can() -> None:
-    cfg = MockConfig(flavor=Flavor.PX4, ekf_delay_s=0.2, beacon=None, speedup=4.0,
+    cfg = MockConfig(flavour=Flavour.PX4, ekf_delay_s=0.2, beacon=None, speedup=4.0,
                      signing=SigningConfig(key=KEY, require=True))
     with MockSitlThread(cfg, "udpin:127.0.0.1:0") as sitl:
         port = sitl.local_address[1]
@@ -291,7 +291,7 @@ def test_companion_link_comes_up_only_for_a_correctly_signed_autopilot(
     async def main() -> tuple[bool, Any]:
         port = free_udp_port()
         signing = None if mock_key is None else SigningConfig(key=mock_key)
-        cfg = MockConfig(flavor=Flavor.PX4, beacon=None, ekf_delay_s=0.2, signing=signing)
+        cfg = MockConfig(flavour=Flavour.PX4, beacon=None, ekf_delay_s=0.2, signing=signing)
         ep = Endpoint(signing=SigningSpec(key=KEY))
         async with Link(ep, f"udpin:127.0.0.1:{port}", link_timeout_s=1.0) as link, \
                 MockSitl(cfg, f"udpout:127.0.0.1:{port}") as sitl:

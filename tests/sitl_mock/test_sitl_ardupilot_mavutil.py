@@ -11,7 +11,7 @@ import pytest
 from pymavlink import mavutil
 from sitl_support import POS_VEL
 
-from sitl_mock import Flavor, MockConfig, MockSitlThread
+from sitl_mock import Flavour, MockConfig, MockSitlThread
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -21,7 +21,7 @@ M = mavutil.mavlink
 
 @pytest.fixture
 def ap_link() -> Iterator[tuple[MockSitlThread, Any]]:
-    config = MockConfig(flavor=Flavor.ARDUPILOT, speedup=SPEEDUP, seed=2)  # --ekf-delay 3 s
+    config = MockConfig(flavour=Flavour.ARDUPILOT, speedup=SPEEDUP, seed=2)  # --ekf-delay 3 s
     with MockSitlThread(config, "tcpin:127.0.0.1:0") as sitl:
         port = sitl.local_address[1]
         conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=1,

@@ -11,13 +11,13 @@ from pymavlink import mavutil
 from scipy import stats as sps
 from sitl_support import Harness, M, free_port
 
-from sitl_mock import BeaconConfig, BeaconKind, Flavor, MockConfig, MockSitlThread, Simulation, Window
+from sitl_mock import BeaconConfig, BeaconKind, Flavour, MockConfig, MockSitlThread, Simulation, Window
 from sitl_mock.beacon import rss_dbm
 
 
 def test_plain_pymavlink_client_receives_range_with_configured_noise() -> None:
     sigma, target = 0.5, (30.0, 40.0)  # vehicle on the ground at the origin: true range 50 m
-    config = MockConfig(flavor=Flavor.PX4, speedup=25.0, seed=7, target_ned_m=target,
+    config = MockConfig(flavour=Flavour.PX4, speedup=25.0, seed=7, target_ned_m=target,
                         beacon=BeaconConfig(kind=BeaconKind.RANGE, sigma=sigma))
     port = free_port()
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega")
@@ -48,7 +48,7 @@ def test_plain_pymavlink_client_receives_range_with_configured_noise() -> None:
 
 def _samples(kind: BeaconKind, sigma: float, n_s: float = 200.0, seed: int = 3,
              **kw: object) -> list[object]:
-    cfg = MockConfig(flavor=Flavor.ARDUPILOT, seed=seed, target_ned_m=(60.0, -80.0),
+    cfg = MockConfig(flavour=Flavour.ARDUPILOT, seed=seed, target_ned_m=(60.0, -80.0),
                      beacon=BeaconConfig(kind=kind, sigma=sigma, **kw))  # type: ignore[arg-type]
     h = Harness(cfg)
     h.run(n_s)
@@ -75,7 +75,7 @@ def test_distance_sensor_form_with_id() -> None:
 
 
 def test_dropouts_and_outliers() -> None:
-    cfg = MockConfig(flavor=Flavor.PX4, seed=5, target_ned_m=(0.0, 10.0),
+    cfg = MockConfig(flavour=Flavour.PX4, seed=5, target_ned_m=(0.0, 10.0),
                      beacon=BeaconConfig(sigma=0.1, dropouts=(Window(10.0, 20.0),),
                                          outlier_prob=0.1, outlier_min=10.0, outlier_max=20.0))
     sim = Simulation(cfg)
@@ -92,7 +92,7 @@ def test_dropouts_and_outliers() -> None:
 
 def test_same_seed_same_bytes_different_seed_different_noise() -> None:
     def run(seed: int) -> list[bytes]:
-        sim = Simulation(MockConfig(flavor=Flavor.PX4, seed=seed, pos_noise_m=0.5))
+        sim = Simulation(MockConfig(flavour=Flavour.PX4, seed=seed, pos_noise_m=0.5))
         out: list[bytes] = []
         for k in range(1, 301):
             sim.advance(k * 0.02)

@@ -14,7 +14,7 @@ import pytest
 from pymavlink import mavutil
 from sitl_support import POS_VEL
 
-from sitl_mock import Flavor, MockConfig, Simulation
+from sitl_mock import Flavour, MockConfig, Simulation
 from sitl_mock.cli import build_parser, config_from_args
 from sitl_mock.geo import GeoPoint
 
@@ -27,7 +27,7 @@ CMD = [sys.executable, "-m", "sitl_mock.cli"]
 def mock_proc(tmp_path: Path) -> Iterator[tuple[subprocess.Popen[str], int, Path]]:
     stats = tmp_path / "stats.json"
     proc = subprocess.Popen(
-        [*CMD, "--flavor", "ardupilot", "--connect", "tcpin:127.0.0.1:0", "--speedup", "5",
+        [*CMD, "--flavour", "ardupilot", "--connect", "tcpin:127.0.0.1:0", "--speedup", "5",
          "--ekf-delay", "1", "--target", "12.5,-7", "--stats-json", str(stats)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -103,7 +103,7 @@ def test_cli_rejects_bad_arguments(args: list[str]) -> None:
     assert out.returncode == 2, (out.stdout, out.stderr)
 
 
-@pytest.mark.parametrize(("flavor", "param", "reason"), [
+@pytest.mark.parametrize(("flavour", "param", "reason"), [
     ("px4", "COM_OF_LOSS_T=nan", "not a finite number"),
     ("px4", "MPC_XY_VEL_MAX=inf", "not a finite number"),
     ("px4", "COM_OBL_RC_ACT=3e9", "out of the INT32 range"),
@@ -113,10 +113,10 @@ def test_cli_rejects_bad_arguments(args: list[str]) -> None:
     ("px4", "COM_OF_LOSS_T=", "'' is not a number"),
     ("ardupilot", "FENCE_ENABLE=1,5", "'1,5' is not a number"),
 ])
-def test_cli_rejects_a_param_value_it_cannot_hold(flavor: str, param: str, reason: str) -> None:
+def test_cli_rejects_a_param_value_it_cannot_hold(flavour: str, param: str, reason: str) -> None:
     """--param used to drop a NaN or out-of-range value silently and run with the default, and
     to call a value that is not a number "not NAME=VALUE"."""
-    out = subprocess.run([*CMD, "--flavor", flavor, "--connect", "udpin:127.0.0.1:0",
+    out = subprocess.run([*CMD, "--flavor", flavour, "--connect", "udpin:127.0.0.1:0",  # the alias
                           "--param", param, "--duration", "0.1"],
                          check=False, capture_output=True, text=True, timeout=30)
     assert out.returncode == 2, (out.stdout, out.stderr)
@@ -140,9 +140,15 @@ def test_cli_param_value_reaches_the_config() -> None:
     assert config_from_args(parsed).params == {"COM_OBL_RC_ACT": 5.0, "COM_OF_LOSS_T": -1.5}
 
 
+@pytest.mark.parametrize("option", ["--flavour", "--flavor"])
+def test_cli_flavor_is_an_alias_of_flavour(option: str) -> None:
+    parsed = build_parser().parse_args(["--connect", "udpin:127.0.0.1:0", option, "ardupilot"])
+    assert config_from_args(parsed).flavour is Flavour.ARDUPILOT
+
+
 def test_config_params_out_of_range_raise() -> None:
     with pytest.raises(ValueError, match="DISARM_DELAY: value 300 is out of the INT8 range"):
-        Simulation(MockConfig(flavor=Flavor.ARDUPILOT, params={"DISARM_DELAY": 300.0}))
+        Simulation(MockConfig(flavour=Flavour.ARDUPILOT, params={"DISARM_DELAY": 300.0}))
 
 
 @pytest.mark.parametrize(("args", "field", "expected"), [

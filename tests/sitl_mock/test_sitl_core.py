@@ -10,11 +10,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 from sitl_support import POS_ONLY, POS_VEL, Harness, M
 
-from sitl_mock import FaultConfig, Flavor, MockConfig, Window
-from sitl_mock.flavors import px4_custom_mode
+from sitl_mock import FaultConfig, Flavour, MockConfig, Window
+from sitl_mock.flavours import px4_custom_mode
 
-PX4 = MockConfig(flavor=Flavor.PX4, ekf_delay_s=1.0)
-AP = MockConfig(flavor=Flavor.ARDUPILOT, ekf_delay_s=1.0)
+PX4 = MockConfig(flavour=Flavour.PX4, ekf_delay_s=1.0)
+AP = MockConfig(flavour=Flavour.ARDUPILOT, ekf_delay_s=1.0)
 
 SUPPORTED = {
     M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAV_CMD_REQUEST_MESSAGE,
@@ -88,7 +88,7 @@ def test_ardupilot_request_data_stream_and_set_message_interval() -> None:
 
 
 def test_ekf_status_becomes_good_after_delay_and_lpn_starts() -> None:
-    h = Harness(MockConfig(flavor=Flavor.ARDUPILOT, ekf_delay_s=4.0))
+    h = Harness(MockConfig(flavour=Flavour.ARDUPILOT, ekf_delay_s=4.0))
     h.send(h.tx.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_ALL, 4, 1))
     h.run(1.0)
     assert h.take("EKF_STATUS_REPORT")[-1].flags & M.EKF_UNINITIALIZED
@@ -108,9 +108,9 @@ def test_ekf_status_becomes_good_after_delay_and_lpn_starts() -> None:
     assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
 
 
-@pytest.mark.parametrize("flavor", [Flavor.PX4, Flavor.ARDUPILOT])
-def test_every_unsupported_command_gets_unsupported_ack(flavor: Flavor) -> None:
-    h = Harness(MockConfig(flavor=flavor, ekf_delay_s=0.0))
+@pytest.mark.parametrize("flavour", [Flavour.PX4, Flavour.ARDUPILOT])
+def test_every_unsupported_command_gets_unsupported_ack(flavour: Flavour) -> None:
+    h = Harness(MockConfig(flavour=flavour, ekf_delay_s=0.0))
     h.run(0.1)
     for cmd in ALL_KNOWN_COMMANDS:
         assert h.command(cmd, 1, 2, 3) == M.MAV_RESULT_UNSUPPORTED, cmd
@@ -253,7 +253,7 @@ def _px4_offboard_then_stop(config: MockConfig) -> Harness:
 
 
 def test_px4_offboard_loss_default_action_descends_without_horizontal_hold() -> None:
-    cfg = MockConfig(flavor=Flavor.PX4, ekf_delay_s=1.0, wind_ned_m_s=(0.0, 4.0, 0.0))
+    cfg = MockConfig(flavour=Flavour.PX4, ekf_delay_s=1.0, wind_ned_m_s=(0.0, 4.0, 0.0))
     h = _px4_offboard_then_stop(cfg)
     t_stop = h.t
     h.run(0.9)  # COM_OF_LOSS_T = 1 s: still OFFBOARD
@@ -273,7 +273,7 @@ def test_px4_offboard_loss_default_action_descends_without_horizontal_hold() -> 
 
 
 def test_px4_offboard_loss_hold_action_loiters_in_place() -> None:
-    cfg = MockConfig(flavor=Flavor.PX4, ekf_delay_s=1.0, params={"COM_OBL_RC_ACT": 5})
+    cfg = MockConfig(flavour=Flavour.PX4, ekf_delay_s=1.0, params={"COM_OBL_RC_ACT": 5})
     h = _px4_offboard_then_stop(cfg)
     h.run(1.5)
     assert h.ap.mode.name == "AUTO.LOITER"
@@ -286,7 +286,7 @@ def test_px4_offboard_loss_hold_action_loiters_in_place() -> None:
 
 
 def test_px4_offboard_loss_timeout_follows_param() -> None:
-    h = _px4_offboard_then_stop(MockConfig(flavor=Flavor.PX4, ekf_delay_s=1.0,
+    h = _px4_offboard_then_stop(MockConfig(flavour=Flavour.PX4, ekf_delay_s=1.0,
                                            params={"COM_OF_LOSS_T": 3.0}))
     h.run(2.5)
     assert h.ap.mode.name == "OFFBOARD"
@@ -444,7 +444,7 @@ def test_rtl_returns_home_and_lands() -> None:
 
 
 def test_gps_loss_fault_invalidates_position_and_fails_safe() -> None:
-    cfg = MockConfig(flavor=Flavor.PX4, ekf_delay_s=1.0,
+    cfg = MockConfig(flavour=Flavour.PX4, ekf_delay_s=1.0,
                      faults=FaultConfig(gps_loss=(Window(20.0, 30.0),)))
     h = _px4_flying(cfg)
     h.run(20.5 - h.t)
@@ -457,7 +457,7 @@ def test_gps_loss_fault_invalidates_position_and_fails_safe() -> None:
 
 
 def test_pilot_mode_change_and_reboot_faults() -> None:
-    cfg = MockConfig(flavor=Flavor.PX4, ekf_delay_s=1.0,
+    cfg = MockConfig(flavour=Flavour.PX4, ekf_delay_s=1.0,
                      faults=FaultConfig(pilot_mode_changes=((15.0, "POSCTL"),),
                                         reboot_at_s=(40.0,)))
     h = _px4_flying(cfg)
@@ -472,13 +472,13 @@ def test_pilot_mode_change_and_reboot_faults() -> None:
 
 
 def test_link_faults_loss_latency_outage() -> None:
-    lossy = Harness(MockConfig(flavor=Flavor.PX4, seed=4, beacon=None,
+    lossy = Harness(MockConfig(flavour=Flavour.PX4, seed=4, beacon=None,
                                faults=FaultConfig(loss=0.5)))
     lossy.run(200.0)
     n = len([m for m in lossy.take("HEARTBEAT")])
     assert 70 < n < 130  # ~100 of 200
 
-    slow = Harness(MockConfig(flavor=Flavor.PX4, faults=FaultConfig(latency_s=0.2)))
+    slow = Harness(MockConfig(flavour=Flavour.PX4, faults=FaultConfig(latency_s=0.2)))
     slow.run(0.1)
     slow.received = []
     slow.send(slow.tx.command_long_encode(1, 1, 60000, 0, 0, 0, 0, 0, 0, 0, 0))
@@ -487,7 +487,7 @@ def test_link_faults_loss_latency_outage() -> None:
         slow.run(0.02)
     assert slow.t - sent_t == pytest.approx(0.4, abs=0.05)  # 0.2 s each way
 
-    down = Harness(MockConfig(flavor=Flavor.PX4, faults=FaultConfig(outages=(Window(2, 5),))))
+    down = Harness(MockConfig(flavour=Flavour.PX4, faults=FaultConfig(outages=(Window(2, 5),))))
     down.run(2.0)
     down.take()
     down.run(2.9)

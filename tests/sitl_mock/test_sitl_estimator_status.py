@@ -9,13 +9,13 @@ from __future__ import annotations
 import pytest
 from sitl_support import Harness, M
 
-from sitl_mock import FaultConfig, Flavor, MockConfig, Window
+from sitl_mock import FaultConfig, Flavour, MockConfig, Window
 
 ABS = M.ESTIMATOR_POS_HORIZ_ABS | M.ESTIMATOR_PRED_POS_HORIZ_ABS
 
 
 def _px4(**kw: object) -> Harness:
-    return Harness(MockConfig(flavor=Flavor.PX4, ekf_delay_s=2.0, beacon=None,
+    return Harness(MockConfig(flavour=Flavour.PX4, ekf_delay_s=2.0, beacon=None,
                               faults=FaultConfig(gps_loss=(Window(10.0, 15.0),)), **kw))
 
 

@@ -8,9 +8,9 @@ import math
 import pytest
 from sitl_support import POS_ONLY, Harness, M
 
-from sitl_mock import Flavor, MockConfig
+from sitl_mock import Flavour, MockConfig
 
-PX4 = MockConfig(flavor=Flavor.PX4, ekf_delay_s=1.0, beacon=None)
+PX4 = MockConfig(flavour=Flavour.PX4, ekf_delay_s=1.0, beacon=None)
 POS_YAW = 0b100111111000  # position and yaw
 VEL_ONLY = 0b110111000111
 

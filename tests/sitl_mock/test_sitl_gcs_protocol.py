@@ -9,26 +9,26 @@ import pytest
 from pymavlink import mavutil
 from sitl_support import mavutil_over_tcp
 
-from sitl_mock import Flavor, MockConfig
+from sitl_mock import Flavour, MockConfig
 
 pytestmark = pytest.mark.timeout(60)
 M = mavutil.mavlink
 FENCE, RALLY = M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY
 
 
-def _link(flavor: Flavor) -> Iterator[Any]:
-    with mavutil_over_tcp(MockConfig(flavor=flavor, speedup=5.0, ekf_delay_s=0.5)) as (_, conn):
+def _link(flavour: Flavour) -> Iterator[Any]:
+    with mavutil_over_tcp(MockConfig(flavour=flavour, speedup=5.0, ekf_delay_s=0.5)) as (_, conn):
         yield conn
 
 
 @pytest.fixture
 def ap() -> Iterator[Any]:
-    yield from _link(Flavor.ARDUPILOT)
+    yield from _link(Flavour.ARDUPILOT)
 
 
 @pytest.fixture
 def px4() -> Iterator[Any]:
-    yield from _link(Flavor.PX4)
+    yield from _link(Flavour.PX4)
 
 
 def _reply(conn: Any, mtype: str) -> Any:
@@ -68,10 +68,10 @@ def test_px4_download_is_empty(px4: Any, mission_type: int) -> None:
     assert (count.count, count.mission_type) == (0, mission_type)
 
 
-@pytest.mark.parametrize("flavor_fixture", ["ap", "px4"])
-def test_clear_accepted_and_upload_refused(flavor_fixture: str,
+@pytest.mark.parametrize("flavour_fixture", ["ap", "px4"])
+def test_clear_accepted_and_upload_refused(flavour_fixture: str,
                                            request: pytest.FixtureRequest) -> None:
-    conn = request.getfixturevalue(flavor_fixture)
+    conn = request.getfixturevalue(flavour_fixture)
     conn.mav.mission_clear_all_send(1, 1, FENCE)
     ack = _reply(conn, "MISSION_ACK")
     assert (ack.type, ack.mission_type) == (M.MAV_MISSION_ACCEPTED, FENCE)
@@ -92,10 +92,10 @@ def test_px4_set_mode_is_acked_as_do_set_mode(px4: Any, custom: int, result: int
     assert (ack.command, ack.result) == (M.MAV_CMD_DO_SET_MODE, result)
 
 
-@pytest.mark.parametrize("flavor_fixture", ["ap", "px4"])
-def test_timesync_request_is_answered_with_sim_time(flavor_fixture: str,
+@pytest.mark.parametrize("flavour_fixture", ["ap", "px4"])
+def test_timesync_request_is_answered_with_sim_time(flavour_fixture: str,
                                                     request: pytest.FixtureRequest) -> None:
-    conn = request.getfixturevalue(flavor_fixture)
+    conn = request.getfixturevalue(flavour_fixture)
     conn.mav.timesync_send(0, 123456789)
     reply = conn.recv_match(type="TIMESYNC", blocking=True, timeout=3)
     assert reply is not None, "no TIMESYNC reply"

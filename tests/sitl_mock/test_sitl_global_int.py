@@ -8,7 +8,7 @@ import time
 import pytest
 from sitl_support import POS_ONLY, Harness, M, mavutil_over_tcp
 
-from sitl_mock import Flavor, MockConfig
+from sitl_mock import Flavour, MockConfig
 from sitl_mock.geo import ned_to_geodetic
 
 pytestmark = pytest.mark.timeout(90)
@@ -22,7 +22,7 @@ def _latlon(n: float, e: float) -> tuple[int, int]:
 
 
 def test_ardupilot_guided_flies_to_a_relative_alt_global_target_over_tcp() -> None:
-    config = MockConfig(flavor=Flavor.ARDUPILOT, speedup=10.0, ekf_delay_s=0.5, beacon=None)
+    config = MockConfig(flavour=Flavour.ARDUPILOT, speedup=10.0, ekf_delay_s=0.5, beacon=None)
     with mavutil_over_tcp(config, source_system=1, source_component=191) as (sitl, conn):
         def command(cmd: int, *p: float) -> int:
             conn.mav.command_long_send(1, 1, cmd, 0, *(list(p) + [0.0] * (7 - len(p))))
@@ -68,7 +68,7 @@ def _px4_offboard(h: Harness, each: object) -> None:
 
 
 def test_px4_offboard_global_int_amsl_position() -> None:
-    h = Harness(MockConfig(flavor=Flavor.PX4, beacon=None))
+    h = Harness(MockConfig(flavour=Flavour.PX4, beacon=None))
     lat, lon = _latlon(-10.0, 5.0)
 
     def send() -> None:
@@ -84,7 +84,7 @@ def test_px4_offboard_global_int_amsl_position() -> None:
 
 
 def test_px4_offboard_global_int_velocity_only_and_wrong_frame_counted() -> None:
-    h = Harness(MockConfig(flavor=Flavor.PX4, beacon=None))
+    h = Harness(MockConfig(flavour=Flavour.PX4, beacon=None))
 
     def send() -> None:
         h.send(h.tx.set_position_target_global_int_encode(

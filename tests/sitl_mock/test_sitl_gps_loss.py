@@ -7,12 +7,12 @@ import math
 import pytest
 from sitl_support import POS_VEL, Harness, M
 
-from sitl_mock import FaultConfig, Flavor, MockConfig, Window
+from sitl_mock import FaultConfig, Flavour, MockConfig, Window
 
 
 def _offboard_at_10m(delay_s: float | None) -> Harness:
     params = {} if delay_s is None else {"COM_POS_FS_DELAY": delay_s}
-    h = Harness(MockConfig(flavor=Flavor.PX4, ekf_delay_s=1.0, beacon=None, params=params,
+    h = Harness(MockConfig(flavour=Flavour.PX4, ekf_delay_s=1.0, beacon=None, params=params,
                            faults=FaultConfig(gps_loss=(Window(20.0, 30.0),))))
     h.run(1.1)
     h.send(h.tx.param_set_encode(1, 1, b"MIS_TAKEOFF_ALT", 10.0, M.MAV_PARAM_TYPE_REAL32))

@@ -19,7 +19,7 @@ from typing import Any, TypeVar
 import pytest
 from sitl_support import free_port
 
-from sitl_mock import Flavor, MockConfig, MockSitl
+from sitl_mock import Flavour, MockConfig, MockSitl
 
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
@@ -54,7 +54,7 @@ async def stream_setpoint(off: Any, sitl: MockSitl, sp: Any, sim_s: float) -> in
 
 async def _fly() -> None:
     port = free_port()
-    config = MockConfig(flavor=Flavor.PX4, speedup=SPEEDUP, seed=1)
+    config = MockConfig(flavour=Flavour.PX4, speedup=SPEEDUP, seed=1)
     async with MockSitl(config, f"udpout:127.0.0.1:{port}") as sitl:
         conf = mavsdk_asyncio.Configuration.create_with_component_type(
             mavsdk_asyncio.ComponentType.GROUND_STATION)
@@ -119,9 +119,9 @@ def test_mavsdk_arms_takes_off_and_flies_offboard_to_a_position() -> None:
     asyncio.run(_fly())
 
 
-async def _download_mission(flavor: Flavor) -> list[Any]:
+async def _download_mission(flavour: Flavour) -> list[Any]:
     port = free_port()
-    async with MockSitl(MockConfig(flavor=flavor, speedup=SPEEDUP, seed=1),
+    async with MockSitl(MockConfig(flavour=flavour, speedup=SPEEDUP, seed=1),
                         f"udpout:127.0.0.1:{port}"):
         conf = mavsdk_asyncio.Configuration.create_with_component_type(
             mavsdk_asyncio.ComponentType.GROUND_STATION)
@@ -133,11 +133,11 @@ async def _download_mission(flavor: Flavor) -> list[Any]:
                                                20.0))
 
 
-@pytest.mark.parametrize("flavor", [Flavor.PX4, Flavor.ARDUPILOT])
-def test_mavsdk_mission_raw_download(flavor: Flavor) -> None:
+@pytest.mark.parametrize("flavour", [Flavour.PX4, Flavour.ARDUPILOT])
+def test_mavsdk_mission_raw_download(flavour: Flavour) -> None:
     """AUTOPILOT_VERSION advertises MISSION_INT: the download must complete (it timed out)."""
-    items = asyncio.run(_download_mission(flavor))
-    if flavor is Flavor.PX4:
+    items = asyncio.run(_download_mission(flavour))
+    if flavour is Flavour.PX4:
         assert items == []
     else:  # ArduPilot's item 0 is home
         assert len(items) == 1 and items[0].seq == 0 and items[0].frame == 0

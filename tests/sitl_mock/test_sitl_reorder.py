@@ -7,7 +7,7 @@ from collections import Counter
 import pytest
 from sitl_support import M
 
-from sitl_mock import FaultConfig, Flavor, MockConfig, Simulation
+from sitl_mock import FaultConfig, Flavour, MockConfig, Simulation
 from sitl_mock.cli import build_parser, config_from_args
 
 DURATION_S = 10.0
@@ -15,7 +15,7 @@ DURATION_S = 10.0
 
 def _frames_out(faults: FaultConfig, seed: int = 3) -> list[bytes]:
     """Every frame the mock sends in DURATION_S, plus those still queued (held back) at the end."""
-    sim = Simulation(MockConfig(flavor=Flavor.PX4, seed=seed, faults=faults))
+    sim = Simulation(MockConfig(flavour=Flavour.PX4, seed=seed, faults=faults))
     out: list[bytes] = []
     n_steps = round(DURATION_S / sim.dt_s)
     for i in range(1, n_steps + 1):
@@ -65,7 +65,7 @@ def test_reorder_is_seeded() -> None:
 
 
 def test_reorder_incoming_datagrams_overtake_and_all_arrive() -> None:
-    sim = Simulation(MockConfig(flavor=Flavor.PX4, seed=2, beacon=None,
+    sim = Simulation(MockConfig(flavour=Flavour.PX4, seed=2, beacon=None,
                                 faults=FaultConfig(reorder=0.5, reorder_delay_s=0.05)))
     tx = M.MAVLink(None, srcSystem=1, srcComponent=191)
     rx = M.MAVLink(None)

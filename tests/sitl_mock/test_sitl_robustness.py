@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 from sitl_support import Harness, M, free_port
 
-from sitl_mock import FaultConfig, Flavor, MockConfig, MockSitl, MockSitlThread
+from sitl_mock import FaultConfig, Flavour, MockConfig, MockSitl, MockSitlThread
 
 pytestmark = pytest.mark.timeout(60)
 NAN = math.nan
@@ -51,7 +51,7 @@ def _bad_then_good(tx: Any) -> bytes:
 
 @pytest.mark.parametrize("latency_s", [0.0, 0.02])  # with latency the sim task handles it
 def test_nan_param_over_tcp_is_denied_and_the_link_and_sim_live_on(latency_s: float) -> None:
-    config = MockConfig(flavor=Flavor.PX4, speedup=2.0, faults=FaultConfig(latency_s=latency_s))
+    config = MockConfig(flavour=Flavour.PX4, speedup=2.0, faults=FaultConfig(latency_s=latency_s))
     with MockSitlThread(config, "tcpin:127.0.0.1:0") as sitl, socket.create_connection(
             ("127.0.0.1", sitl.local_address[1])) as s:
         s.settimeout(0.1)
@@ -70,7 +70,7 @@ def test_nan_param_over_tcp_is_denied_and_the_link_and_sim_live_on(latency_s: fl
 
 def test_nan_param_in_one_udp_datagram_does_not_lose_the_next_message() -> None:
     port = free_port()
-    with MockSitlThread(MockConfig(flavor=Flavor.ARDUPILOT, speedup=2.0),
+    with MockSitlThread(MockConfig(flavour=Flavour.ARDUPILOT, speedup=2.0),
                         f"udpin:127.0.0.1:{port}"), socket.socket(socket.AF_INET,
                                                                    socket.SOCK_DGRAM) as s:
         s.settimeout(0.1)
@@ -83,7 +83,7 @@ def test_nan_param_in_one_udp_datagram_does_not_lose_the_next_message() -> None:
                               (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_RESULT_ACCEPTED)]
 
 
-@pytest.mark.parametrize("flavor", [Flavor.PX4, Flavor.ARDUPILOT])
+@pytest.mark.parametrize("flavour", [Flavour.PX4, Flavour.ARDUPILOT])
 @pytest.mark.parametrize(("command", "params"), [
     (M.MAV_CMD_SET_MESSAGE_INTERVAL, (NAN, 100000.0)),
     (M.MAV_CMD_SET_MESSAGE_INTERVAL, (math.inf, 100000.0)),
@@ -94,21 +94,21 @@ def test_nan_param_in_one_udp_datagram_does_not_lose_the_next_message() -> None:
     (M.MAV_CMD_DO_SET_MODE, (1.0, NAN, 0.0)),
     (M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, (NAN,)),
 ])
-def test_non_finite_int_param_is_denied_with_one_ack(flavor: Flavor, command: int,
+def test_non_finite_int_param_is_denied_with_one_ack(flavour: Flavour, command: int,
                                                       params: tuple[float, ...]) -> None:
-    h = Harness(MockConfig(flavor=flavor))
+    h = Harness(MockConfig(flavour=flavour))
     h.run(0.1)
     assert h.command(command, *params) == M.MAV_RESULT_DENIED  # asserts exactly one ACK
     assert h.ap.stats().handler_errors == 0
 
 
 def test_px4_sub_mode_nan_is_denied() -> None:
-    h = Harness(MockConfig(flavor=Flavor.PX4))
+    h = Harness(MockConfig(flavour=Flavour.PX4))
     assert h.command(M.MAV_CMD_DO_SET_MODE, 1.0, 4.0, NAN) == M.MAV_RESULT_DENIED
 
 
 def test_set_message_interval_nan_interval_is_denied_and_keeps_the_stream() -> None:
-    h = Harness(MockConfig(flavor=Flavor.PX4))
+    h = Harness(MockConfig(flavour=Flavour.PX4))
     h.run(1.2)  # position valid
     gpi = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
     assert h.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, NAN) == M.MAV_RESULT_DENIED
@@ -119,7 +119,7 @@ def test_set_message_interval_nan_interval_is_denied_and_keeps_the_stream() -> N
 
 def test_a_raising_command_handler_answers_failed_once_and_is_logged_once(
         caplog: pytest.LogCaptureFixture) -> None:
-    h = Harness(MockConfig(flavor=Flavor.PX4))
+    h = Harness(MockConfig(flavour=Flavour.PX4))
 
     def boom(cmd: Any) -> int:
         raise RuntimeError("handler bug")
@@ -135,7 +135,7 @@ def test_a_raising_command_handler_answers_failed_once_and_is_logged_once(
 
 
 def test_a_raising_message_handler_does_not_stop_the_rest_of_the_datagram() -> None:
-    h = Harness(MockConfig(flavor=Flavor.PX4))
+    h = Harness(MockConfig(flavour=Flavour.PX4))
 
     def boom(msg: Any, now_s: float) -> None:
         raise RuntimeError("handler bug")

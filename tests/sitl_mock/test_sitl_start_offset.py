@@ -10,7 +10,7 @@ import pymap3d
 import pytest
 from pymavlink import mavutil
 
-from sitl_mock import Flavor, MockConfig, MockSitlThread
+from sitl_mock import Flavour, MockConfig, MockSitlThread
 from sitl_mock.cli import build_parser, config_from_args
 
 pytestmark = pytest.mark.timeout(60)
@@ -19,8 +19,8 @@ START = (80.0, 30.0)
 
 
 @contextlib.contextmanager
-def _link(flavor: Flavor) -> Iterator[tuple[MockSitlThread, Any]]:
-    config = MockConfig(flavor=flavor, speedup=5.0, ekf_delay_s=0.5, start_ned_m=START,
+def _link(flavour: Flavour) -> Iterator[tuple[MockSitlThread, Any]]:
+    config = MockConfig(flavour=flavour, speedup=5.0, ekf_delay_s=0.5, start_ned_m=START,
                         target_ned_m=(90.0, 30.0))
     with MockSitlThread(config, "tcpin:127.0.0.1:0") as sitl:
         conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sitl.local_address[1]}",
@@ -46,7 +46,7 @@ def _ned_of(origin: Any, lat_e7: int, lon_e7: int) -> tuple[float, float]:
 
 
 def test_ardupilot_home_position_is_start_from_origin_with_zero_local_xyz() -> None:
-    with _link(Flavor.ARDUPILOT) as (sitl, conn):
+    with _link(Flavour.ARDUPILOT) as (sitl, conn):
         # both are sent once when the EKF is ready (0.5 s sim)
         origin = _wait(conn, "GPS_GLOBAL_ORIGIN")
         home = _wait(conn, "HOME_POSITION")
@@ -64,7 +64,7 @@ def test_ardupilot_home_position_is_start_from_origin_with_zero_local_xyz() -> N
 
 
 def test_px4_home_position_local_xy_is_the_start() -> None:
-    with _link(Flavor.PX4) as (_, conn):
+    with _link(Flavour.PX4) as (_, conn):
         home = _wait(conn, "HOME_POSITION")
         assert (home.x, home.y, home.z) == pytest.approx((*START, 0.0), abs=0.01)
         conn.mav.command_long_send(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,

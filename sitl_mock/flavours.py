@@ -12,7 +12,7 @@ from enum import Enum, auto
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from sitl_mock.config import Flavor
+from sitl_mock.config import Flavour
 
 
 class Behaviour(Enum):
@@ -81,36 +81,36 @@ ARDUPILOT_MODES: tuple[ModeSpec, ...] = (
     ModeSpec("BRAKE", 17, Behaviour.HOLD, True, _MAN | _STAB),
 )
 
-MODES: dict[Flavor, tuple[ModeSpec, ...]] = {
-    Flavor.PX4: PX4_MODES,
-    Flavor.ARDUPILOT: ARDUPILOT_MODES,
+MODES: dict[Flavour, tuple[ModeSpec, ...]] = {
+    Flavour.PX4: PX4_MODES,
+    Flavour.ARDUPILOT: ARDUPILOT_MODES,
 }
 
 
-def mode_by_name(flavor: Flavor, name: str) -> ModeSpec | None:
+def mode_by_name(flavour: Flavour, name: str) -> ModeSpec | None:
     """A mode by name (case-insensitive; PX4 also accepts LOITER/LAND/RTL/TAKEOFF unprefixed)."""
     key = name.strip().upper()
-    for spec in MODES[flavor]:
-        if spec.name == key or (flavor is Flavor.PX4 and spec.name == f"AUTO.{key}"):
+    for spec in MODES[flavour]:
+        if spec.name == key or (flavour is Flavour.PX4 and spec.name == f"AUTO.{key}"):
             return spec
     return None
 
 
-def mode_named(flavor: Flavor, name: str) -> ModeSpec:
+def mode_named(flavour: Flavour, name: str) -> ModeSpec:
     """A mode the mock's own code names; KeyError if the table lacks it (a bug, not input)."""
-    spec = mode_by_name(flavor, name)
+    spec = mode_by_name(flavour, name)
     if spec is None:  # pragma: no cover - table constant
         raise KeyError(name)
     return spec
 
 
-def mode_by_custom(flavor: Flavor, custom_mode: int) -> ModeSpec | None:
-    if flavor is Flavor.PX4:
+def mode_by_custom(flavour: Flavour, custom_mode: int) -> ModeSpec | None:
+    if flavour is Flavour.PX4:
         main, sub = px4_split(custom_mode)
         if main != 4:
             sub = 0
         custom_mode = px4_custom_mode(main, sub)
-    for spec in MODES[flavor]:
+    for spec in MODES[flavour]:
         if spec.custom_mode == custom_mode:
             return spec
     return None
