@@ -114,8 +114,8 @@ def test_cli_rejects_bad_arguments(args: list[str]) -> None:
     ("ardupilot", "FENCE_ENABLE=1,5", "'1,5' is not a number"),
 ])
 def test_cli_rejects_a_param_value_it_cannot_hold(flavour: str, param: str, reason: str) -> None:
-    """--param used to drop a NaN or out-of-range value silently and run with the default, and
-    to call a value that is not a number "not NAME=VALUE"."""
+    """A NaN, out-of-range or non-numeric --param value exits 2 with the reason; it is never
+    dropped in favour of the default."""
     out = subprocess.run([*CMD, "--flavor", flavour, "--connect", "udpin:127.0.0.1:0",  # the alias
                           "--param", param, "--duration", "0.1"],
                          check=False, capture_output=True, text=True, timeout=30)
@@ -160,8 +160,8 @@ def test_config_params_out_of_range_raise() -> None:
 ])
 def test_cli_takes_negative_values_space_separated(args: list[str], field: str,
                                                    expected: object) -> None:
-    """argparse used to take "-25,15" for an option: "argument --target: expected one
-    argument"."""
+    """A value such as "-25,15" after its option is the option's value (plain argparse takes
+    it for an option: "argument --target: expected one argument")."""
     parsed = build_parser().parse_args(["--connect", "udpout:127.0.0.1:14540", *args])
     assert getattr(config_from_args(parsed), field) == expected
 

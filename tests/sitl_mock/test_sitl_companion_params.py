@@ -52,8 +52,9 @@ def test_param_read_by_name_has_the_real_default_and_type(flavour: Flavour, name
 
 @pytest.mark.parametrize("flavour", list(Flavour))
 def test_companion_startup_requests_all_succeed(flavour: Flavour) -> None:
-    """The companion used to log "could not set the rate of ESTIMATOR_STATUS" (PX4) and
-    "FENCE_ACTION: could not be read" (ArduPilot) at every start against the mock."""
+    """The companion's start-up requests all succeed on the mock: every stream rate is set
+    (PX4's ESTIMATOR_STATUS included) and every safety parameter reads (ArduPilot's
+    FENCE_ACTION included)."""
 
     async def main() -> tuple[list[str], tuple[str, ...], set[str]]:
         port = free_port()
