@@ -30,9 +30,9 @@ M = mavlink2
 
 
 def param_table(config: MockConfig) -> ParamTable:
-    """The flavour's parameter table with the configured overrides (--max-speed and
-    --max-accel set the speed and acceleration parameters unless --param names them);
-    ValueError on a name the flavour does not have."""
+    """The flavour's parameter table with the configured overrides: `params`, and
+    `max_speed_m_s` / `max_accel_m_s2` for the speed and acceleration parameters unless
+    `params` names them; ValueError on a name the flavour does not have."""
     is_px4 = config.flavour is Flavour.PX4
     encoding = ParamEncoding.BYTEWISE if is_px4 else ParamEncoding.C_CAST
     overrides = dict(config.params)
