@@ -10,15 +10,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.app.recorder import tlog_frames
 
-DATA_DIR = (Path(__file__).resolve().parents[2] / ".." / "shared" / "data").resolve()
+DATA_DIR = Path(__file__).resolve().parents[1] / "data"
 PX4_LOG = DATA_DIR / "px4_sitl_beacon.tlog"
 ARDUPILOT_LOG = DATA_DIR / "ardupilot_sitl_beacon.tlog"
 
 
 def require(path: Path) -> Path:
-    """The log at ``path``, or skip: CI puts shared/ beside the clone, a bare checkout has none."""
+    """The log at ``path``; a missing one fails the test (the logs are committed in tests/data)."""
     if not path.is_file():
-        pytest.skip(f"recorded SITL log not found at {path} (shared/ is expected beside the repo)")
+        pytest.fail(f"recorded SITL log missing: {path} (committed in tests/data, see its README)")
     return path
 
 

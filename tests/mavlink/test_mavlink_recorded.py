@@ -3,16 +3,27 @@
 from __future__ import annotations
 
 import functools
+import hashlib
 import random
+import re
+from collections.abc import Callable
 from pathlib import Path
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from mavlink_support import log_frames
+from mavlink_support import ARDUPILOT_LOG, DATA_DIR, PX4_LOG, log_frames, require
 
 from companion.app.recorder import tlog_frames
 from companion.mavlink.endpoint import Endpoint
-from companion.mavlink.events import BeaconInputSpec, BeaconMeasurement, EkfStatus, Event, Heartbeat
+from companion.mavlink.events import (
+    BeaconInputSpec,
+    BeaconMeasurement,
+    EkfStatus,
+    Event,
+    Heartbeat,
+    LocalPosition,
+)
 
 BEACON = BeaconInputSpec(component=158)
 
@@ -68,7 +79,18 @@ def _window_with_unknown(path: Path) -> bytes:
         probe.receive_data(raw, 0.0)
         if probe.stats.unknown_frames >= 3 and i > 400:
             return _window(frames, i - 400, 800)
-    raise AssertionError("no unknown frames in the PX4 log")
+    raise AssertionError(f"no unknown frames in {path.name}")
+
+
+@functools.cache
+def _window_at_first_position(path: Path) -> bytes:
+    """600 frames around the first LOCAL_POSITION_NED (ArduPilot: 40 s in, with the first readings)."""
+    frames = log_frames(path)
+    probe = Endpoint(beacon=BEACON)
+    for i, (_, raw) in enumerate(frames):
+        if any(isinstance(e, LocalPosition) for e in probe.receive_data(raw, 0.0)):
+            return _window(frames, i - 100, 600)
+    raise AssertionError(f"no LOCAL_POSITION_NED in {path.name}")
 
 
 def _reference(stream: bytes) -> tuple[list[Event], int, int]:
@@ -77,12 +99,30 @@ def _reference(stream: bytes) -> tuple[list[Event], int, int]:
     return events, ep.stats.frames, ep.stats.unknown_frames
 
 
+def _px4_window() -> bytes:
+    stream = _window_with_unknown(require(PX4_LOG))
+    events, _, unknown = _reference(stream)
+    assert unknown > 0 and len(events) > 50
+    return stream
+
+
+def _ardupilot_window() -> bytes:
+    stream = _window_at_first_position(require(ARDUPILOT_LOG))
+    events, frames, _ = _reference(stream)
+    kinds = {type(e) for e in events}
+    assert frames == 600 and {LocalPosition, BeaconMeasurement, EkfStatus} <= kinds
+    return stream
+
+
+# The one "any split of a recorded stream parses the same" property (STYLE.md item 12), over
+# both autopilots: PX4's stream has ids the dialect does not know, ArduPilot's the start of its
+# local position, EKF status and beacon readings.
+@pytest.mark.parametrize("window", [_px4_window, _ardupilot_window], ids=["px4", "ardupilot"])
 @settings(max_examples=60)
 @given(data=st.data())
-def test_any_chunking_parses_the_same(px4_log: Path, data: st.DataObject) -> None:
-    stream = _window_with_unknown(px4_log)
+def test_any_chunking_parses_the_same(window: Callable[[], bytes], data: st.DataObject) -> None:
+    stream = window()
     ref_events, ref_frames, ref_unknown = _reference(stream)
-    assert ref_unknown > 0 and len(ref_events) > 50
     cuts = sorted(data.draw(st.lists(st.integers(0, len(stream)), max_size=200)))
     ep = Endpoint(beacon=BEACON)
     events: list[Event] = []
@@ -163,3 +203,22 @@ def test_truncation_and_random_garbage_never_raise(px4_log: Path) -> None:
 def test_tlog_frames_reads_timestamps(px4_log: Path) -> None:
     stamps = [t for t, _ in tlog_frames(px4_log)]
     assert stamps == sorted(stamps) and 98.0 < stamps[-1] - stamps[0] < 100.0
+
+
+def _readme_sha256() -> dict[str, str]:
+    """``file -> sha256 prefix`` from the table rows of tests/data/README.md that end in one."""
+    rows: dict[str, str] = {}
+    for line in (DATA_DIR / "README.md").read_text(encoding="utf-8").splitlines():
+        row = re.fullmatch(r"\| `([\w.]+\.tlog)` \|.*\| `([0-9a-f]{12})` \|", line.strip())
+        if row:
+            rows[row.group(1)] = row.group(2)
+    return rows
+
+
+def test_the_committed_logs_are_the_described_ones() -> None:
+    described = _readme_sha256()
+    assert {"px4_sitl_beacon.tlog", "ardupilot_sitl_beacon.tlog"} <= described.keys()
+    present = {p.name for p in DATA_DIR.glob("*.tlog")}
+    assert present == described.keys(), present ^ described.keys()  # missing or undocumented
+    for name, prefix in described.items():
+        assert hashlib.sha256((DATA_DIR / name).read_bytes()).hexdigest()[:12] == prefix, name
