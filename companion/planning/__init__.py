@@ -6,7 +6,8 @@ the request and result values.
 """
 
 from companion.planning.brake import brake_trajectory
+from companion.planning.nlp import density_domain
 from companion.planning.planner import Planner
 from companion.planning.request import PlanRequest, PlanResult
 
-__all__ = ["PlanRequest", "PlanResult", "Planner", "brake_trajectory"]
+__all__ = ["PlanRequest", "PlanResult", "Planner", "brake_trajectory", "density_domain"]
