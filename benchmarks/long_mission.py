@@ -157,7 +157,7 @@ def long_mission(
             t0 = time.perf_counter()
             dens = history.density()
             t1 = time.perf_counter()
-            req = make_request(cfg, planner, t, pos, s.velocity_ne_m_s, est, dens, alt, traj)
+            req = make_request(cfg, t, pos, s.velocity_ne_m_s, est, dens, alt, traj)
             res = planner.plan(req)
             traj = res.trajectory
             order = int(dens.order)

@@ -104,7 +104,7 @@ def _first_fix_request(cfg, planner, target_ne):  # type: ignore[no-untyped-def]
     est = estimator.estimate()
     assert est is not None and termination.is_first_fix(est)
     history = history.DensityHistory(cfg, planner.domain_n, planner.domain_e)
-    return request.make_request(cfg, planner, 0.0, start, np.zeros(2), est, history.density(), alt, None)
+    return request.make_request(cfg, 0.0, start, np.zeros(2), est, history.density(), alt, None)
 
 
 @pytest.mark.parametrize("sigma_m", [0.1, 0.5, 1.0])

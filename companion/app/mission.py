@@ -337,7 +337,7 @@ class Mission:
     def plan_request(self, t_start: float, est: Estimate, *, previous: Any) -> PlanRequest:
         """The planning problem from the commanded state at ``t_start``."""
         pos, vel = self.commanded.state_at(t_start)
-        return make_request(self.cfg, self.planner, t_start, self.commanded.clamp_ne(pos), vel, est,
+        return make_request(self.cfg, t_start, self.commanded.clamp_ne(pos), vel, est,
                             self.history.density(), self.altitude_m, previous)
 
     # ------------------------------------------------------------------ setpoint stream

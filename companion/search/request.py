@@ -9,7 +9,7 @@ from companion.estimation import Estimate
 from companion.maths import density
 from companion.maths.bernstein import FloatArray
 from companion.maths.trajectory import Trajectory
-from companion.planning import Planner, PlanRequest
+from companion.planning import PlanRequest
 from companion.search.termination import is_first_fix, own_sigma
 
 
@@ -90,9 +90,8 @@ def explore_pair(cfg: Config, pos: FloatArray, vel: FloatArray, est: Estimate,
                       centre + r * (np.cos(phi) * d - np.sin(phi) * right)])
 
 
-def make_request(cfg: Config, planner: Planner, t_s: float, pos: FloatArray, vel: FloatArray,
-                 est: Estimate, dens: density.Density2D, altitude_m: float,
-                 previous: Trajectory | None) -> PlanRequest:
+def make_request(cfg: Config, t_s: float, pos: FloatArray, vel: FloatArray, est: Estimate,
+                 dens: density.Density2D, altitude_m: float, previous: Trajectory | None) -> PlanRequest:
     explore = is_first_fix(est)
     if explore:
         target = exploration_point(cfg, pos, vel, est, previous)

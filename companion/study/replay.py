@@ -482,7 +482,7 @@ def _replan(cfg: Config, planner: Planner, at: TrackPoint, est: Estimate, histor
         raise RuntimeError("replan without a density")
     pos = np.array([at.north_m, at.east_m])
     vel = np.array([at.vn_m_s, at.ve_m_s])
-    req = make_request(cfg, planner, at.time_s, pos, vel, est, dens, altitude_m, previous)
+    req = make_request(cfg, at.time_s, pos, vel, est, dens, altitude_m, previous)
     res = planner.plan(req)
     traj: Trajectory = res.trajectory
     end = traj.end

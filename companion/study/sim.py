@@ -132,7 +132,7 @@ def simulate(cfg: Config, target_ne_m: tuple[float, float], seed: int, *,
         if t + 1e-9 >= next_replan and est is not None:
             dens = history.density()
             last_density = dens
-            req = make_request(cfg, planner, t, pos, s.velocity_ne_m_s, est, dens, alt, traj)
+            req = make_request(cfg, t, pos, s.velocity_ne_m_s, est, dens, alt, traj)
             res: PlanResult = planner.plan(req)
             traj = res.trajectory
             if keep_trajectories:
