@@ -1,10 +1,11 @@
 """Closed-loop simulation without MAVLink: ideal tracking, simulated beacon, estimator, replanning.
 
 The vehicle follows each planned trajectory exactly (paper's assumption of a tracking
-autopilot). Beacon measurements arrive at ``measurement.rate_hz``; each is given to the
-estimator, whose estimate joins the history used by the density. Every ``replan_period_s``
-the planner solves from the state at that time. The mission ends when the vehicle is within
-``termination.radius_m`` of its *own* estimate and the estimate's 1-sigma radius is below
+autopilot). Beacon measurements arrive at ``measurement.rate_hz``, taken where the vehicle is;
+the search itself (estimator, density history, plan request, termination test) is the
+:class:`companion.search.pipeline.SearchPipeline` the live mission uses. Every
+``replan_period_s`` the planner solves from the state at that time. The mission ends when the
+vehicle is within ``termination.radius_m`` of its *own* estimate and the estimate's 1-sigma radius is below
 ``termination.max_sigma_m`` (the truth is never consulted), or at ``termination.max_time_s``.
 """
 
@@ -21,10 +22,7 @@ from companion.maths import density
 from companion.maths.bernstein import FloatArray
 from companion.maths.trajectory import Trajectory, hover
 from companion.planning import Planner, PlanResult
-from companion.search.history import DensityHistory
-from companion.search.models import make_estimator_from_config, measurement_model
-from companion.search.request import make_request
-from companion.search.termination import is_localized
+from companion.search.pipeline import SearchPipeline
 
 log = logging.getLogger(__name__)
 
@@ -87,9 +85,8 @@ def simulate(cfg: Config, target_ne_m: tuple[float, float], seed: int, *,
     """Run one closed-loop mission. Deterministic for (cfg, target, seed)."""
     rng = np.random.default_rng(seed)
     planner = planner if planner is not None else Planner(cfg)
-    model = measurement_model(cfg)
-    estimator = make_estimator_from_config(cfg, model)
-    history = DensityHistory(cfg, planner.domain_n, planner.domain_e)
+    search = SearchPipeline(cfg)
+    model = search.model
     alt = cfg.vehicle.search_altitude_m
     target = np.asarray(target_ne_m, dtype=float)
     start = np.array([cfg.vehicle.start_north_m, cfg.vehicle.start_east_m])
@@ -118,21 +115,22 @@ def simulate(cfg: Config, target_ne_m: tuple[float, float], seed: int, *,
         z_true = model.predict(sensor, target)
         noise = model.sigma * rng.standard_normal()
         z = z_true + noise
-        estimator.update(Measurement(time_s=t, sensor_north_m=float(pos[0]), sensor_east_m=float(pos[1]),
-                                     sensor_down_m=-alt, value=float(z), kind=model.kind))
-        est = estimator.estimate()
-        if est is not None:
-            history.add(est)
+        out = search.add_paired(Measurement(time_s=t, sensor_north_m=float(pos[0]),
+                                            sensor_east_m=float(pos[1]), sensor_down_m=-alt,
+                                            value=float(z), kind=model.kind))
+        est = search.estimate
+        if not out.accepted and est is not None:
+            # unlike the mission, one estimate a step: a rejected reading repeats the last one
+            search.history.add(est)
         times.append(t)
         path.append(pos.copy())
         ests.append((est.north_m, est.east_m) if est is not None else (np.nan, np.nan))
-        if is_localized(cfg, est, pos):
+        if search.is_localized(pos):
             localized = True
             break
         if t + 1e-9 >= next_replan and est is not None:
-            dens = history.density()
-            last_density = dens
-            req = make_request(cfg, t, pos, s.velocity_ne_m_s, est, dens, alt, traj)
+            req = search.plan_request(t, pos, s.velocity_ne_m_s, alt, traj)
+            last_density = search.last_density
             res: PlanResult = planner.plan(req)
             traj = res.trajectory
             if keep_trajectories:
