@@ -1,8 +1,10 @@
-"""Deterministic replay of a tlog through the pipeline: endpoint -> track -> estimator (-> planner).
+"""Deterministic replay of a tlog: endpoint -> search pipeline (track, estimator, history) (-> planner).
 
 Every record of the log is fed, in file order, to a sans-I/O :class:`Endpoint` with the record's
-own timestamp as ``now_s``: the log's clock replaces the wall clock, so the pairing of beacon
-measurements with vehicle positions happens exactly as it did (or would have) live.
+own timestamp as ``now_s``: the log's clock replaces the wall clock, and the positions and
+readings go to the :class:`companion.search.pipeline.SearchPipeline` the live mission uses, so
+the pairing of beacon measurements with vehicle positions happens exactly as it did (or would
+have) live.
 
 - Positions: LOCAL_POSITION_NED from the autopilot (system 1, component 1 by default, or the first
   component whose HEARTBEAT names PX4 or ArduPilot) go into a :class:`VehicleTrack`, while the
@@ -46,16 +48,14 @@ import numpy as np
 
 from companion.config import Config
 from companion.errors import VehicleError
-from companion.estimation import Estimate, Measurement
+from companion.estimation import Estimate
 from companion.maths.trajectory import Trajectory
 from companion.mavlink.autopilot import flavour_of
 from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.events import BeaconInputSpec, BeaconMeasurement, EkfStatus, Heartbeat, LocalPosition
 from companion.planning import Planner
-from companion.search.history import DensityHistory
-from companion.search.models import make_estimator_from_config, measurement_model
-from companion.search.request import make_request
-from companion.search.tracking import TrackPoint, VehicleTrack
+from companion.search.pipeline import SearchPipeline
+from companion.search.tracking import TrackPoint
 
 log = logging.getLogger(__name__)
 
@@ -351,32 +351,27 @@ def replay_tlog(
     ``cfg``, to save building one).
     """
     data = Path(path).read_bytes()
-    model = measurement_model(cfg)
-    estimator = make_estimator_from_config(cfg, model)
+    search = SearchPipeline(cfg)
     spec = beacon if beacon is not None else beacon_spec(cfg)
     configured = link_target(cfg)
     ident = configured if autopilot is None else None if autopilot == "heartbeat" else autopilot
     target = ident if ident is not None else configured
     ep = Endpoint(target_system=target[0], target_component=target[1], beacon=spec)
-    track = VehicleTrack()
     read = ReadStats()
 
     if not plan:
         planner = None
     elif planner is None:
         planner = Planner(cfg)
-    history = DensityHistory(cfg, planner.domain_n, planner.domain_e) if planner is not None else None
     period = cfg.planner.replan_period_s
     altitude = cfg.vehicle.search_altitude_m
 
     ap_type: int | None = None
     trusted = True
     untrusted = 0
-    received = unpaired = wrong_kind = 0
     positions: list[TrackPoint] = []
     estimates: list[EstimatePoint] = []
     replans: list[ReplanRecord] = []
-    est: Estimate | None = None
     previous: Trajectory | None = None
     next_replan: float | None = None
     start_s: float | None = None
@@ -407,34 +402,20 @@ def replay_tlog(
                     continue
                 tp = TrackPoint(ev.received_s - start_s, ev.north_m, ev.east_m, ev.down_m,
                                 ev.vn_m_s, ev.ve_m_s, ev.vd_m_s)  # fmt: skip
-                if not track.add(tp):
+                if not search.add_position(tp):
                     continue
                 positions.append(tp)
                 due = next_replan is not None and tp.time_s >= next_replan
-                if due and planner is not None and history is not None and est is not None:
-                    rec, previous = _replan(cfg, planner, tp, est, history, altitude, previous)
+                if due and planner is not None:
+                    rec, previous = _replan(search, planner, tp, altitude, previous)
                     replans.append(rec)
                     next_replan = tp.time_s + period
             elif isinstance(ev, BeaconMeasurement):
-                received += 1
-                if ev.kind != model.kind:
-                    wrong_kind += 1
-                    continue
                 t_m = ev.received_s - start_s
-                where = track.at(t_m)
-                if where is None:
-                    unpaired += 1
+                outcome = search.add_measurement(t_m, ev.value, ev.kind)
+                est = outcome.estimate
+                if est is None:
                     continue
-                res = estimator.update(Measurement(
-                    time_s=t_m, sensor_north_m=where.north_m, sensor_east_m=where.east_m,
-                    sensor_down_m=where.down_m, value=ev.value, kind=ev.kind,
-                ))  # fmt: skip
-                new = estimator.estimate()
-                if not res.accepted or new is None:
-                    continue
-                est = new
-                if history is not None:
-                    history.add(est)
                 if next_replan is None:
                     next_replan = t_m
                 point = EstimatePoint(t_m, float(est.north_m), float(est.east_m), float(est.sigma_m),
@@ -444,7 +425,9 @@ def replay_tlog(
                     progress(point)
 
     stats = ep.stats
-    final = estimator.estimate()
+    final = search.estimate
+    counts = search.counts
+    estimator = search.estimator
     return ReplayResult(
         path=os.fspath(path),
         start_s=start_s if start_s is not None else math.nan,
@@ -461,9 +444,9 @@ def replay_tlog(
         autopilot=ident,
         autopilot_type=ap_type,
         positions_untrusted=untrusted,
-        positions_out_of_order=track.out_of_order,
+        positions_out_of_order=search.track.out_of_order,
         measurements=MeasurementCounts(
-            received=received, unpaired=unpaired, wrong_kind=wrong_kind,
+            received=counts.received, unpaired=counts.unpaired, wrong_kind=counts.wrong_kind,
             accepted=estimator.accepted, rejected_invalid=estimator.rejected_invalid,
             rejected_gated=estimator.rejected_gated, lockout_recoveries=estimator.lockout_recoveries,
         ),  # fmt: skip
@@ -474,15 +457,12 @@ def replay_tlog(
     )
 
 
-def _replan(cfg: Config, planner: Planner, at: TrackPoint, est: Estimate, history: DensityHistory,
-            altitude_m: float, previous: Trajectory | None) -> tuple[ReplanRecord, Trajectory]:
+def _replan(search: SearchPipeline, planner: Planner, at: TrackPoint, altitude_m: float,
+            previous: Trajectory | None) -> tuple[ReplanRecord, Trajectory]:
     """One planner call from the vehicle's state ``at``, as the live mission would make it."""
-    dens = history.density()
-    if dens is None:  # pragma: no cover - an estimate exists, so the history has one entry
-        raise RuntimeError("replan without a density")
     pos = np.array([at.north_m, at.east_m])
     vel = np.array([at.vn_m_s, at.ve_m_s])
-    req = make_request(cfg, at.time_s, pos, vel, est, dens, altitude_m, previous)
+    req = search.plan_request(at.time_s, pos, vel, altitude_m, previous)
     res = planner.plan(req)
     traj: Trajectory = res.trajectory
     end = traj.end
