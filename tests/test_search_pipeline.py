@@ -1,6 +1,11 @@
 """The search pipeline (companion/search/pipeline.py): one search for the mission, replay and sim.
 
-The unit tests drive the pipeline with hand-made tracks and readings.
+The recorded-mission test feeds the companion's own recordings of live missions
+(tests/data/mock_px4_mission.tlog and its ArduPilot twin) once through ``companion replay``'s
+code and once through the mission's own measurement handler (``Mission._on_measurement``, with
+positions added as ``Mission._ingest_positions`` adds them), both on the log's clock: the
+estimates must be equal float for float, so the mission and the replay cannot drift apart
+unnoticed. The unit tests drive the pipeline with hand-made tracks and readings.
 """
 
 from __future__ import annotations
@@ -13,21 +18,80 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.app.mission import Mission
+from companion.app.recorder import tlog_frames
 from companion.config import Config
 from companion.config.loader import load_config
 from companion.errors import InputError
 from companion.estimation import Measurement
+from companion.mavlink.endpoint import Endpoint
+from companion.mavlink.events import BeaconMeasurement, LocalPosition
+from companion.planning import PlanRequest, PlanResult
 from companion.search.pipeline import SearchPipeline
 from companion.search.tracking import TrackPoint
+from companion.study.replay import beacon_spec, replay_tlog
 
 ROOT = Path(__file__).resolve().parents[1]
+PX4_MISSION = ROOT / "tests" / "data" / "mock_px4_mission.tlog"
+ARDUPILOT_MISSION = ROOT / "tests" / "data" / "mock_ardupilot_mission.tlog"
 ALT_M = 10.0
 TARGET = np.array([12.0, 9.0])
+
+
+class _NoPlanner:
+    """The mission's planner where nothing is planned (building the NLP takes seconds)."""
+
+    def plan(self, req: PlanRequest) -> PlanResult:
+        raise RuntimeError("no plan in these tests")
 
 
 @functools.cache
 def default_config() -> Config:
     return load_config(ROOT / "configs" / "default.yaml")
+
+
+# --------------------------------------------------------------------------------------------
+# A recorded mission: replay and the mission's own calls give the same estimates
+# --------------------------------------------------------------------------------------------
+
+
+def _as_the_mission(log: Path, cfg: Config, tmp_path: Path) -> Mission:
+    """Feed the log's frames to a mission's pipeline through the calls mission.py makes."""
+    m = Mission(cfg, log_dir=tmp_path, planner=_NoPlanner())  # type: ignore[arg-type]
+    ep = Endpoint(target_system=1, target_component=1, beacon=beacon_spec(cfg))
+    frames = list(tlog_frames(log))
+    m.epoch = frames[0][0]  # mission time = log time since the first record, as in the replay
+    for stamp_s, raw in frames:
+        for ev in ep.receive_data(raw, stamp_s):
+            if isinstance(ev, LocalPosition) and (ev.system, ev.component) == (1, 1):
+                t = ev.received_s - m.epoch  # as Mission._ingest_positions
+                m.search.add_position(TrackPoint(t, ev.north_m, ev.east_m, ev.down_m,
+                                                 ev.vn_m_s, ev.ve_m_s, ev.vd_m_s))
+            elif isinstance(ev, BeaconMeasurement):
+                m._on_measurement(ev)
+    return m
+
+
+@pytest.mark.parametrize(("log", "received", "unpaired"), [(PX4_MISSION, 77, 3), (ARDUPILOT_MISSION, 87, 7)],
+                         ids=["px4", "ardupilot"])
+def test_a_recorded_mission_gives_the_same_estimates_live_and_in_replay(
+        log: Path, received: int, unpaired: int, tmp_path: Path) -> None:
+    cfg = default_config()
+    replay = replay_tlog(log, cfg)
+    m = _as_the_mission(log, cfg, tmp_path)
+
+    replayed = [(e.time_s, e.north_m, e.east_m, e.sigma_m) for e in replay.estimates]
+    assert len(replayed) == received - unpaired  # tests/data/README.md
+    assert m._estimates == replayed  # exact: same pairing, same estimator, same order
+    live, fin = m.search.estimate, replay.final_estimate
+    assert live is not None and fin is not None
+    assert (live.north_m, live.east_m, live.sigma_m, live.n_measurements) == \
+        (fin.north_m, fin.east_m, fin.sigma_m, fin.n_measurements)
+    assert live.cov.tolist() == [list(row) for row in fin.cov]
+    c, r = m.counters, replay.measurements
+    assert (c.measurements, c.unpaired, c.wrong_kind, c.accepted, c.rejected) == \
+        (r.received, r.unpaired, r.wrong_kind, r.accepted, r.rejected) == \
+        (received, unpaired, 0, received - unpaired, 0)
 
 
 # --------------------------------------------------------------------------------------------

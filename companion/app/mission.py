@@ -57,7 +57,7 @@ from companion.app.supervisor import (
 )
 from companion.config import Config, as_dict
 from companion.errors import CommandRejected, CommandTimeout, CompanionError, LinkLost, VehicleError
-from companion.estimation import Estimate, Measurement
+from companion.maths.trajectory import Trajectory
 from companion.mavlink.autopilot import Autopilot, autopilot_for
 from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.events import (
@@ -69,9 +69,7 @@ from companion.mavlink.events import (
 from companion.mavlink.link import Link, LinkState
 from companion.mavlink.signing import spec_from_config
 from companion.planning import Planner, PlanRequest
-from companion.search.history import DensityHistory
-from companion.search.models import make_estimator_from_config, measurement_model
-from companion.search.request import make_request
+from companion.search.pipeline import SearchPipeline
 from companion.search.tracking import TrackPoint, VehicleTrack
 
 __all__ = ["Mission", "MissionCounters", "MissionResult", "Status"]
@@ -108,10 +106,8 @@ class Mission:
         self.epoch = clock()
         self._signing = spec_from_config(cfg.link.signing)  # a bad key file stops start-up here
         self.planner = planner if planner is not None else Planner(cfg)  # built once, at start-up
-        self.model = measurement_model(cfg)
-        self.estimator = make_estimator_from_config(cfg, self.model)
-        self.history = DensityHistory(cfg, self.planner.domain_n, self.planner.domain_e)
-        self.track = VehicleTrack(maxlen=4000)
+        self.search = SearchPipeline(cfg)  # track, estimator, density history
+        self.track: VehicleTrack = self.search.track
         mc = cfg.mission
         self.sup = Supervisor(limits=Limits(
             position_timeout_s=mc.position_timeout_s, handover_timeout_s=mc.handover_timeout_s,
@@ -296,7 +292,8 @@ class Mission:
                     self.event("warning", text=f"autopilot rebooted (time_boot {self._last_boot_s:.1f} s -> "
                                                f"{p.time_boot_s:.1f} s)")
                 self._last_boot_s = p.time_boot_s
-                self.track.add(TrackPoint(t, p.north_m, p.east_m, p.down_m, p.vn_m_s, p.ve_m_s, p.vd_m_s))
+                self.search.add_position(TrackPoint(t, p.north_m, p.east_m, p.down_m,
+                                                    p.vn_m_s, p.ve_m_s, p.vd_m_s))
                 if t - last_path_t >= 0.5:
                     last_path_t = t
                     self._path.append((t, p.north_m, p.east_m))
@@ -307,38 +304,29 @@ class Mission:
                 self._on_measurement(m)
 
     def _on_measurement(self, m: BeaconMeasurement) -> None:
-        c = self.counters
-        c.measurements += 1
         t = m.received_s - self.epoch
-        if m.kind != self.model.kind:
-            c.wrong_kind += 1
+        out = self.search.add_measurement(t, m.value, m.kind)
+        n, c = self.search.counts, self.counters  # the pipeline counts; the report's counters mirror it
+        c.measurements, c.accepted, c.rejected, c.unpaired, c.wrong_kind = (
+            n.received, n.accepted, n.rejected, n.unpaired, n.wrong_kind)
+        paired, res = out.measurement, out.result
+        if paired is None or res is None:  # unpaired, or of the other kind
             return
-        pos = self.track.at(t)
-        if pos is None:
-            c.unpaired += 1
-            return
-        meas = Measurement(time_s=t, sensor_north_m=pos.north_m, sensor_east_m=pos.east_m,
-                           sensor_down_m=pos.down_m, value=float(m.value), kind=m.kind)
-        res = self.estimator.update(meas)
-        if res.accepted:
-            c.accepted += 1
+        if out.accepted:
             self.last_meas_t = t
-        else:
-            c.rejected += 1
-        est = self.estimator.estimate()
-        self.event("measurement", value=m.value, beacon_kind=m.kind, north_m=pos.north_m, east_m=pos.east_m,
-                   down_m=pos.down_m, accepted=res.accepted, reason=res.reason)
-        if est is not None and res.accepted:
-            self.history.add(est)
+        self.event("measurement", value=m.value, beacon_kind=m.kind, north_m=paired.sensor_north_m,
+                   east_m=paired.sensor_east_m, down_m=paired.sensor_down_m, accepted=res.accepted,
+                   reason=res.reason)
+        est = out.estimate
+        if est is not None:
             self._estimates.append((t, est.north_m, est.east_m, est.sigma_m))
             self.event("estimate", north_m=est.north_m, east_m=est.east_m, sigma_m=est.sigma_m,
                        ambiguous=est.ambiguous, n=est.n_measurements)
 
-    def plan_request(self, t_start: float, est: Estimate, *, previous: Any) -> PlanRequest:
+    def plan_request(self, t_start: float, *, previous: Trajectory | None) -> PlanRequest:
         """The planning problem from the commanded state at ``t_start``."""
         pos, vel = self.commanded.state_at(t_start)
-        return make_request(self.cfg, t_start, self.commanded.clamp_ne(pos), vel, est,
-                            self.history.density(), self.altitude_m, previous)
+        return self.search.plan_request(t_start, self.commanded.clamp_ne(pos), vel, self.altitude_m, previous)
 
     # ------------------------------------------------------------------ setpoint stream
 
@@ -376,7 +364,7 @@ class Mission:
                 self.on_status(self.status())
 
     def status(self) -> Status:
-        est = self.estimator.estimate()
+        est = self.search.estimate
         last = self.track.last
         dist = None
         if est is not None and last is not None:
@@ -457,7 +445,7 @@ class Mission:
     # ------------------------------------------------------------------ result
 
     def _result(self, endpoint: Endpoint) -> MissionResult:
-        est = self.estimator.estimate()
+        est = self.search.estimate
         localized = self.localized_at is not None
         start = self.sup.search_start_s
         tt = None

@@ -19,7 +19,6 @@ from companion.mavlink.events import (
     LandedState,
 )
 from companion.mavlink.link import Link, LinkState
-from companion.search.termination import is_localized
 
 if TYPE_CHECKING:
     from companion.app.mission import Mission
@@ -29,7 +28,7 @@ OFF_GROUND_M = 1.0  # above this height (and in the air, or armed) the vehicle h
 
 
 class Observer:
-    """The facts of one mission, read from its link, track, estimator and replan loop."""
+    """The facts of one mission, read from its link, search pipeline and replan loop."""
 
     def __init__(self, mission: Mission) -> None:
         self.m = mission
@@ -125,9 +124,9 @@ class Observer:
             if batt is not None and batt.remaining_frac is not None and \
                     batt.remaining_frac < mc.battery_rtl_fraction:
                 f["battery_low"] = f"battery {batt.remaining_frac:.0%}"
-            est = m.estimator.estimate()
+            est = m.search.estimate
             here = None if last is None else np.array([last.north_m, last.east_m])
-            if fresh and here is not None and is_localized(m.cfg, est, here):
+            if fresh and here is not None and est is not None and m.search.is_localized(here):
                 assert est is not None
                 f["localized"] = f"sigma {est.sigma_m:.2f} m"
             start = m.sup.search_start_s if m.sup.search_start_s is not None else t

@@ -79,7 +79,7 @@ class Phases:
             self._failsafe(tr)
         elif new is State.LOCALIZED:
             m.localized_at = tr.time_s
-            est = m.estimator.estimate()
+            est = m.search.estimate
             assert est is not None
             self._report_target(est)
             m.outcomes.action = None
@@ -214,12 +214,12 @@ class Phases:
         """Fly the last metre to a hover over the estimate: the NLP with only its time,
         smoothness and terminal terms (explore weights) keeps within the limits."""
         m = self.m
-        est = m.estimator.estimate()
+        est = m.search.estimate
         if est is None:
             m.commanded.hold_here()
             return
         t = m.now()
-        req = m.plan_request(t, est, previous=None)
+        req = m.plan_request(t, previous=None)
         req = dataclasses.replace(req, explore=True, sigma_est_m=0.0,
                                   estimate_ne_m=m.commanded.clamp_ne(np.array([est.north_m, est.east_m])))
         try:

@@ -49,7 +49,7 @@ class Replanner:
             if not m.sup.plans:
                 next_t = m.now() + 0.1
                 continue
-            est = m.estimator.estimate()
+            est = m.search.estimate
             if est is None:
                 next_t = m.now() + 0.1
                 continue
@@ -59,10 +59,8 @@ class Replanner:
     async def _replan(self) -> None:
         m = self.m
         mc = m.cfg.mission
-        est = m.estimator.estimate()
-        assert est is not None
         t_start = m.now() + mc.plan_lead_s
-        req = m.plan_request(t_start, est, previous=m.commanded.latest())
+        req = m.plan_request(t_start, previous=m.commanded.latest())
         t0 = m.now()
         try:
             res: PlanResult | None = await asyncio.to_thread(m.planner.plan, req)

@@ -139,8 +139,8 @@ async def test_the_pilot_wins_during_the_final_move(tmp_path: Path) -> None:
         for k in range(12):  # an estimate near (1, 0) to move over
             n, e = 5.0 * np.cos(k), 5.0 * np.sin(k)
             rng = float(np.sqrt((n - 1.0) ** 2 + e**2 + 100.0))
-            m.estimator.update(Measurement(time_s=float(k), sensor_north_m=n, sensor_east_m=e,
-                                           sensor_down_m=-10.0, value=rng, kind="range"))
+            m.search.add_paired(Measurement(time_s=float(k), sensor_north_m=n, sensor_east_m=e,
+                                            sensor_down_m=-10.0, value=rng, kind="range"))
         m.track.add(TrackPoint(m.now(), 0.0, 0.0, -10.0))
         m.sup.state = State.LOCALIZED
         action = asyncio.create_task(m.phases.final_action(ap, "hover"))
