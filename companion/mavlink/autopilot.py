@@ -11,17 +11,27 @@ for about a second: the caller's streamer must already be running).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import enum
 import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.errors import CommandRejected, CommandTimeout, VehicleError
-from companion.mavlink.events import EkfStatus, Heartbeat, HomePosition, LocalPosition
-from companion.mavlink.link import Link
+from companion.mavlink.arming import NOT_CONFIRMED, ArmGate
+from companion.mavlink.events import (
+    EkfStatus,
+    Heartbeat,
+    HomePosition,
+    LocalPosition,
+    SensorStatus,
+    StatusText,
+)
+from companion.mavlink.link import Link, Subscription
 
 log = logging.getLogger(__name__)
 
@@ -135,6 +145,7 @@ class Autopilot:
         command_timeout_s: float = 1.0,
         position_max_age_s: float = 1.0,
         command_retries: int = 3,
+        arm_timeout_s: float = 60.0,
     ) -> None:
         if mode_attempts < 1:
             raise ValueError(f"mode_attempts must be >= 1, got {mode_attempts}")
@@ -147,6 +158,7 @@ class Autopilot:
             raise ValueError(f"command_retries must be >= 0, got {command_retries}")
         self.command_retries = command_retries
         self.position_max_age_s = position_max_age_s
+        self.arm_timeout_s = arm_timeout_s
 
     # -- modes
     def mode_name(self, hb: Heartbeat | None = None) -> str | None:
@@ -192,10 +204,18 @@ class Autopilot:
                 log.info("mode %s refused (attempt %d/%d): %s", name, attempt, self.mode_attempts, exc.result)
                 await asyncio.sleep(self.retry_delay_s)
                 continue
+            except CommandTimeout:
+                # every ACK lost on a lossy link: the HEARTBEAT still says whether it happened
+                shown = await self._wait_heartbeat(lambda hb: self.mode_name(hb) == name,
+                                                   self.mode_confirm_timeout_s)
+                if shown:
+                    log.info("mode %s: no ACK, confirmed by HEARTBEAT", name)
+                    return
+                raise
             if await self._wait_heartbeat(lambda hb: self.mode_name(hb) == name, self.mode_confirm_timeout_s):
                 log.info("mode %s confirmed by HEARTBEAT", name)
                 return
-            last = CommandRejected("MAV_CMD_DO_SET_MODE", "not confirmed by HEARTBEAT", name)
+            last = CommandRejected("MAV_CMD_DO_SET_MODE", NOT_CONFIRMED, name)
         raise last
 
     async def enter_companion_mode(self) -> None:
@@ -224,12 +244,48 @@ class Autopilot:
             # every ACK lost on a lossy link: the HEARTBEAT still says whether it happened
             log.warning("no ACK for %s; checking the HEARTBEAT", "arm" if arm else "disarm")
         if not await self._wait_heartbeat(lambda hb: hb.armed == arm, self.mode_confirm_timeout_s):
-            raise CommandRejected("MAV_CMD_COMPONENT_ARM_DISARM", "not confirmed by HEARTBEAT",
+            raise CommandRejected("MAV_CMD_COMPONENT_ARM_DISARM", NOT_CONFIRMED,
                                   "armed" if arm else "disarmed")  # fmt: skip
 
     async def arm(self, force: bool = False) -> None:
         """MAV_CMD_COMPONENT_ARM_DISARM(1), confirmed by the HEARTBEAT armed flag."""
         await self._arm_disarm(True, force)
+
+    async def arm_when_ready(self, timeout_s: float | None = None) -> None:
+        """Arm as soon as the autopilot allows (:class:`~companion.mavlink.arming.ArmGate`):
+        after its pre-arm checks pass, retrying a "not yet" with a back-off, for at most
+        ``timeout_s`` (default :attr:`arm_timeout_s`); CommandRejected with the autopilot's reason."""
+        loop = asyncio.get_running_loop()
+        gate = ArmGate(start_s=loop.time(), timeout_s=timeout_s or self.arm_timeout_s,
+                       autopilot=self.link.autopilot_id)
+        news: Subscription[Any] = self.link.subscribe(SensorStatus, StatusText, maxsize=64)
+        with news:
+            latest = self.link.latest(SensorStatus)
+            if latest is not None:
+                gate.observe(latest)
+            while True:
+                hb = self.link.autopilot
+                if hb is not None and hb.armed:
+                    return
+                step = gate.next_step(loop.time())
+                if step.action == "give_up":
+                    raise CommandRejected("MAV_CMD_COMPONENT_ARM_DISARM", "not armed", step.reason)
+                if step.action == "wait":
+                    with contextlib.suppress(TimeoutError):
+                        gate.observe(await news.get(max(step.until_s - loop.time(), 0.0)))
+                    continue
+                gate.sent(loop.time())
+                try:
+                    await self.arm()
+                except CommandRejected as exc:
+                    while not news.queue.empty():  # the reason the autopilot gave with its refusal
+                        gate.observe(news.queue.get_nowait())
+                    gate.refused(str(exc.result), loop.time())
+                    log.info("ARM refused (%s); %s", exc.result, gate.why())
+                    continue
+                if gate.attempts > 1:
+                    log.info("armed at attempt %d", gate.attempts)
+                return
 
     async def disarm(self, force: bool = False) -> None:
         """MAV_CMD_COMPONENT_ARM_DISARM(0); ``force`` (21196) disarms in flight: a crash."""
@@ -330,7 +386,7 @@ class Px4(Autopilot):
                     raise VehicleError("no HOME_POSITION: cannot compute the takeoff altitude") from None
         hb = self.link.autopilot
         if hb is None or not hb.armed:
-            await self.arm()
+            await self.arm_when_ready()
         nan = math.nan  # NaN = "current" for yaw, latitude, longitude
         await self.link.command(mavlink.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, nan, nan, nan, home.alt_m + alt_m,
                                 timeout_s=self.command_timeout_s, retries=self.command_retries)  # fmt: skip
@@ -375,7 +431,7 @@ class ArduCopter(Autopilot):
                 lambda hb: self.mode_name(hb) == name, self.mode_confirm_timeout_s
             )
             if not shown:
-                raise CommandRejected("SET_MODE", "not confirmed by HEARTBEAT", name) from exc
+                raise CommandRejected("SET_MODE", NOT_CONFIRMED, name) from exc
 
     async def enter_guided(self) -> None:
         """GUIDED (Copter mode 4)."""
@@ -398,7 +454,7 @@ class ArduCopter(Autopilot):
             await self.enter_guided()
         hb = self.link.autopilot
         if hb is None or not hb.armed:
-            await self.arm()
+            await self.arm_when_ready()
         await self.link.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m,
                                 timeout_s=self.command_timeout_s, retries=self.command_retries)  # fmt: skip
 

@@ -125,6 +125,30 @@ class BatteryStatus:
     remaining_frac: float | None
 
 
+PREARM_CHECK = 0x10000000
+"""MAV_SYS_STATUS_PREARM_CHECK: in SYS_STATUS's health when the autopilot's pre-arm checks pass."""
+
+
+@dataclass(frozen=True, slots=True)
+class SensorStatus:
+    """SYS_STATUS (#1) sensor bits (MAV_SYS_STATUS_SENSOR): present, enabled, healthy.
+
+    ``prearm_ok``: MAV_SYS_STATUS_PREARM_CHECK in the health bits. Both autopilots set it when
+    their pre-arm checks pass (recorded: PX4 SITL 3.1 s after boot, with the bit clear in present
+    and enabled; ArduCopter SITL 22.5 s after boot, with it set in present and enabled)."""
+
+    system: int
+    component: int
+    received_s: float
+    present: int
+    enabled: int
+    health: int
+
+    @property
+    def prearm_ok(self) -> bool:
+        return bool(self.health & PREARM_CHECK)
+
+
 @dataclass(frozen=True, slots=True)
 class ExtendedSysState:
     """EXTENDED_SYS_STATE (#245)."""
@@ -229,6 +253,7 @@ Event = (
     | HomePosition
     | GpsGlobalOrigin
     | BatteryStatus
+    | SensorStatus
     | ExtendedSysState
     | EkfStatus
     | CommandAck

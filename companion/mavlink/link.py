@@ -9,13 +9,17 @@
 - The autopilot is the one the endpoint identifies (:attr:`Endpoint.autopilot_id`): the HEARTBEAT
   source of ``target_system`` with component ``target_component`` or, failing that, the first of
   that system whose MAV_TYPE is neither GCS nor ONBOARD_CONTROLLER and whose autopilot is not
-  MAV_AUTOPILOT_INVALID; the parameter encoding follows the same HEARTBEAT. No autopilot HEARTBEAT for
-  ``link_timeout_s`` (default 3 s) makes the link LOST; the next one makes it UP again; each change
-  is published as a :class:`LinkStatus` event. Each autopilot HEARTBEAT also tells the transport
-  where the autopilot is (``udpin`` then sends only there, following it if its address changes).
+  MAV_AUTOPILOT_INVALID; the parameter encoding follows the same HEARTBEAT. The first autopilot
+  HEARTBEAT makes the link UP; from then on any frame of the autopilot (its system and component,
+  any message: LOCAL_POSITION_NED at 20-50 Hz says more than the 1 Hz HEARTBEAT on a lossy radio)
+  is a sign of life, and ``link_timeout_s`` (default 3 s) without one makes the link LOST; the
+  next HEARTBEAT makes it UP again; each change is published as a :class:`LinkStatus` event.
+  Each autopilot HEARTBEAT also tells the transport where the autopilot is (``udpin`` then sends
+  only there, following it if its address changes).
 - Commands (MAVLink command protocol): COMMAND_LONG resent with an incremented ``confirmation``
-  until a matching COMMAND_ACK; MAV_RESULT_IN_PROGRESS stops the resending and waits for the final
-  ACK; anything but ACCEPTED raises :class:`CommandRejected`, silence :class:`CommandTimeout`.
+  (each resend waiting a little longer) until a matching COMMAND_ACK; MAV_RESULT_IN_PROGRESS
+  stops the resending and waits for the final ACK; anything but ACCEPTED raises
+  :class:`CommandRejected`, silence :class:`CommandTimeout`.
 - Parameters (MAVLink parameter protocol): PARAM_REQUEST_READ / PARAM_SET answered by PARAM_VALUE.
 """
 
@@ -35,7 +39,7 @@ from typing import Any, Generic, TypeVar
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.errors import CommandRejected, CommandTimeout, LinkLost
-from companion.mavlink.endpoint import Endpoint, command_name, message_id, result_name
+from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.events import (
     BeaconMeasurement,
     CommandAck,
@@ -45,10 +49,13 @@ from companion.mavlink.events import (
     Setpoint,
 )
 from companion.mavlink.transport import Transport, TransportSpec, open_transport
+from companion.mavlink.wire import command_name, message_id, result_name
 
 log = logging.getLogger(__name__)
 
 E = TypeVar("E")
+COMMAND_BACKOFF_MAX = 2.0
+"""A command's k-th resend waits timeout_s * min(1 + k / 4, 2) for its ACK."""
 
 
 class LinkState(enum.StrEnum):
@@ -147,6 +154,7 @@ class Link:
         self._state = LinkState.WAITING
         self._up = asyncio.Event()
         self.last_heartbeat_s: float | None = None  # event-loop time of the last autopilot HEARTBEAT
+        self.last_heard_s: float | None = None  # event-loop time of the last frame from the autopilot
         self.heartbeats_sent = 0
 
     # ------------------------------------------------------------------ lifecycle
@@ -242,8 +250,16 @@ class Link:
     # ------------------------------------------------------------------ receive path
 
     def _on_bytes(self, data: bytes) -> None:
+        heard = self.endpoint.autopilot_frames
         for event in self.endpoint.receive_data(data, self._clock()):
             self._dispatch(event)
+        if self.endpoint.autopilot_frames != heard and self._state is LinkState.UP:
+            self.last_heard_s = asyncio.get_running_loop().time()
+
+    def quiet_s(self) -> float:
+        """Seconds (event-loop clock) since the last frame of the autopilot; inf before any."""
+        last = self.last_heard_s
+        return math.inf if last is None else asyncio.get_running_loop().time() - last
 
     def _dispatch(self, event: Event | LinkStatus) -> None:
         now = asyncio.get_running_loop().time()
@@ -252,7 +268,7 @@ class Link:
                 if self._transport is not None:
                     self._transport.follow_sender()  # udpin: reply to the autopilot, not to the last sender
                 self._store(event, now)
-                self.last_heartbeat_s = now
+                self.last_heartbeat_s = self.last_heard_s = now
                 if self._state is not LinkState.UP:
                     self._set_state(LinkState.UP, now)
         elif isinstance(event, BeaconMeasurement) or (
@@ -295,12 +311,12 @@ class Link:
             await asyncio.sleep(self.heartbeat_period_s)
 
     async def _watchdog(self) -> None:
-        """LOST when the autopilot HEARTBEAT is older than ``link_timeout_s``."""
+        """LOST when nothing of the autopilot arrived for ``link_timeout_s``."""
         loop = asyncio.get_running_loop()
         period = min(0.1, self.link_timeout_s / 10)
         while True:
             await asyncio.sleep(period)
-            last = self.last_heartbeat_s
+            last = self.last_heard_s
             if self._state is LinkState.UP and last is not None and loop.time() - last > self.link_timeout_s:
                 self._set_state(LinkState.LOST, loop.time())
 
@@ -345,8 +361,8 @@ class Link:
         with self.subscribe(CommandAck, maxsize=8, predicate=self._ack_matches(command)) as acks:
             for attempt in range(attempts):
                 self.send(frame(attempt))
-                try:
-                    ack = await acks.get(timeout_s)
+                try:  # each resend waits a little longer: a slow link's ACK is not outrun by a resend
+                    ack = await acks.get(timeout_s * min(1.0 + 0.25 * attempt, COMMAND_BACKOFF_MAX))
                 except TimeoutError:
                     log.debug("%s: no ACK (attempt %d/%d)", name, attempt + 1, attempts)
                     continue

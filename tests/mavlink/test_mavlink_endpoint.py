@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from mavlink_support import decode_all, peer
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.mavlink.endpoint import Endpoint, decode_param, encode_param, message_id
+from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.events import (
     BatteryStatus,
     BeaconInputSpec,
@@ -26,9 +26,11 @@ from companion.mavlink.events import (
     LandedState,
     LocalPosition,
     ParamValue,
+    SensorStatus,
     Setpoint,
     StatusText,
 )
+from companion.mavlink.wire import decode_param, encode_param, message_id
 
 AP = peer(1, 1)
 
@@ -90,12 +92,15 @@ def test_global_position_scaling_and_out_of_range_latitude() -> None:
 
 def test_battery_from_sys_status_and_battery_status() -> None:
     ep = Endpoint()
-    sys_status = pack(AP.sys_status_encode(0, 0, 0, 500, 16200, 1234, 76, 0, 0, 0, 0, 0, 0))
+    prearm = 0x10000000
+    sys_status = pack(AP.sys_status_encode(0, 0, prearm, 500, 16200, 1234, 76, 0, 0, 0, 0, 0, 0))
     cells = [4050, 4050, 4050, 4050] + [65535] * 6
     battery = pack(AP.battery_status_encode(0, 0, 0, 2500, cells, -1, -1, -1, -1))
-    ev1, ev2 = ep.receive_data(sys_status + battery, 0.0)
+    ev1, sensors, ev2 = ep.receive_data(sys_status + battery, 0.0)
     assert ev1 == BatteryStatus(system=1, component=1, received_s=0.0, source="SYS_STATUS",
                                 voltage_v=16.2, current_a=12.34, remaining_frac=0.76)
+    assert sensors == SensorStatus(system=1, component=1, received_s=0.0, present=0, enabled=0,
+                                   health=prearm) and sensors.prearm_ok
     assert isinstance(ev2, BatteryStatus) and ev2.voltage_v == pytest.approx(16.2)
     assert ev2.current_a is None and ev2.remaining_frac is None
 

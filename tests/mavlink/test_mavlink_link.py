@@ -200,3 +200,40 @@ def test_subscription_drops_oldest_and_counts() -> None:
             link.subscribe(LinkStatus, maxsize=0)
 
     run(body)
+
+
+def test_any_frame_of_the_autopilot_keeps_the_link_up_and_silence_loses_it() -> None:
+    """A lossy radio may drop a few 1 Hz HEARTBEATs in a row while positions keep arriving at
+    20 Hz: those are signs of life too; only silence for the whole timeout is a lost link."""
+
+    async def body() -> None:
+        fake = FakeAutopilot()
+        async with connected(fake, link_timeout_s=6 * T) as link:
+            fake.heartbeat_on = False
+            for k in range(60):  # 3 s of positions only: 10 link timeouts without a HEARTBEAT
+                fake.send(fake.mav.local_position_ned_encode(k, 0.0, 0.0, -10.0, 0.0, 0.0, 0.0))
+                await asyncio.sleep(T)
+                assert link.state is LinkState.UP, k
+            assert link.quiet_s() < 3 * T
+            await asyncio.sleep(10 * T)  # nothing at all now
+            assert link.state is LinkState.LOST
+            fake.heartbeat_on = True  # the next HEARTBEAT re-acquires
+            await asyncio.wait_for(link.wait_link_up(WAIT_S), WAIT_S)
+
+    run(body)
+
+
+def test_frames_of_another_component_are_no_sign_of_the_autopilots_life() -> None:
+    async def body() -> None:
+        fake = FakeAutopilot()
+        camera = mavlink.MAVLink(None, srcSystem=1, srcComponent=100)
+        async with connected(fake, link_timeout_s=6 * T) as link:
+            fake.heartbeat_on = False
+            assert fake.transport is not None and fake.peer is not None
+            for k in range(20):
+                msg = camera.local_position_ned_encode(k, 0.0, 0.0, -10.0, 0.0, 0.0, 0.0)
+                fake.transport.sendto(msg.pack(camera), fake.peer)  # packed as component 100
+                await asyncio.sleep(T)
+            assert link.state is LinkState.LOST
+
+    run(body)
