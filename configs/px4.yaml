@@ -13,7 +13,7 @@ link:
   flavour: px4
   heartbeat_timeout_s: 3.0
   command_timeout_s: 1.5
-  command_retries: 3
+  command_retries: 6   # 7 attempts: 0.08 % fail at 20 % loss each way
   connect_timeout_s: 120.0
   signing:
     key_file: null            # e.g. /etc/beacon-search/signing.key (64 hex characters)

@@ -45,7 +45,7 @@ from companion.app.observer import Observer
 from companion.app.phases import Outcomes, Phases
 from companion.app.recorder import JsonlLog, TlogWriter
 from companion.app.replanner import Replanner
-from companion.app.result import MissionCounters, MissionResult, Status
+from companion.app.result import Causes, MissionCounters, MissionResult, Status
 from companion.app.setpoints import Commanded
 from companion.app.supervisor import (
     Event,
@@ -120,6 +120,7 @@ class Mission:
         self.phases = Phases(self)
         self.observe = Observer(self)
         self.outcomes = Outcomes()
+        self.causes = Causes(self.event)
         self.link: Link | None = None
         self.ap: Autopilot | None = None
         self.engaged_once = False
@@ -203,7 +204,7 @@ class Mission:
         except (OSError, CompanionError) as exc:
             self._reason = self._reason or f"{type(exc).__name__}: {exc}"
             log.error("mission stopped: %s", self._reason)
-            self.sup.abort(self.now(), self._reason[:60])
+            self.sup.abort(self.now(), self._reason)
         finally:
             self.sup.release()
             self._streaming = False
@@ -387,6 +388,7 @@ class Mission:
             return
         flavour = None if lc.flavour == "auto" else lc.flavour
         self.ap = ap = autopilot_for(link, flavour, command_timeout_s=lc.command_timeout_s,
+                                     arm_timeout_s=self.cfg.mission.arm_timeout_s,
                                      command_retries=lc.command_retries,
                                      mode_confirm_timeout_s=max(5.0, 2.0 * lc.heartbeat_timeout_s))
         self.sup.step(Facts(time_s=self.now(), link_up=True))
@@ -398,6 +400,7 @@ class Mission:
         link, ap = self.link, self.ap
         assert link is not None and ap is not None
         while not self.sup.done:
+            self.causes.link_tick(self.now(), link.quiet_s())
             tr = self.sup.step(self.observe.facts())
             if tr is not None:
                 await self.phases.enter(tr, ap)
@@ -417,21 +420,27 @@ class Mission:
         for w in report.warnings:
             log.warning("safety: %s", w)
             self.event("safety", text=w)
-            self.statustext(w[:44], MAV_SEVERITY_WARNING)
+            self.statustext(w, MAV_SEVERITY_WARNING)  # chunked (MAVLink 2 STATUSTEXT id/chunk_seq)
         for f in report.fixed:
             self.event("safety_fixed", text=f)
 
     def _on_transition(self, tr: Transition) -> None:
         log.info("state %s -> %s (%s%s)", tr.old, tr.new, tr.event, f": {tr.reason}" if tr.reason else "")
         self.event("state", old=tr.old.value, new=tr.new.value, event=tr.event.value, reason=tr.reason)
-        self.statustext(f"{tr.new.value}" + (f" ({tr.reason})" if tr.reason else "")[:40])
+        self.statustext(f"{tr.new.value}" + (f" ({tr.reason})" if tr.reason else ""))
+        if tr.event is Event.LINK_LOST:
+            self.causes.note(tr.time_s, f"link lost: nothing from the autopilot for "
+                                        f"{self.cfg.link.heartbeat_timeout_s:g} s")
+        elif tr.event is Event.ENGAGE_FAILED:
+            self.causes.note(tr.time_s, tr.reason)
         if tr.new is State.DONE and not self._reason and tr.event is not Event.ACTION_DONE:
             if tr.old is State.OVERRIDDEN:
                 ph = self.phases
                 rebooted = ph.lost_disarmed and self.counters.reboots > 0  # seen once positions resume
-                self._reason = ph.lost_reason + (" (the autopilot rebooted)" if rebooted else "")
+                final = ph.lost_reason + (" (the autopilot rebooted)" if rebooted else "")
             else:
-                self._reason = tr.reason
+                final = tr.reason
+            self._reason = self.causes.reason(final)
 
 
     def latlon(self, north_m: float, east_m: float) -> tuple[float | None, float | None]:
@@ -465,7 +474,7 @@ class Mission:
                             "duplicate_measurements": st.duplicate_measurements,
                             "sent_frames": st.sent_frames,
                             "signing": None if signing is None else dataclasses.asdict(signing)},
-            stopped_by=self.stop_request)
+            stopped_by=self.stop_request, causes=self.causes.chain())
 
 
 def _uncancel() -> None:

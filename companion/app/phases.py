@@ -20,9 +20,9 @@ from companion.app.supervisor import HANDS_BACK, Cause, Event, State, Transition
 from companion.errors import CommandRejected, CommandTimeout, VehicleError
 from companion.estimation import Estimate
 from companion.mavlink.autopilot import Autopilot, Flavour
-from companion.mavlink.endpoint import result_name
 from companion.mavlink.events import CommandAck, HomePosition
 from companion.mavlink.link import Link, Subscription
+from companion.mavlink.wire import result_name
 
 if TYPE_CHECKING:
     from companion.app.mission import Mission
@@ -32,6 +32,7 @@ log = logging.getLogger(__name__)
 MAV_SEVERITY_WARNING = 4
 MAV_SEVERITY_NOTICE = 5
 REQUEST_PERIOD_S = 1.0  # a message the mission waits for is asked for at most this often
+REQUEST_GIVE_UP = 30  # and at most this many times
 CLIMB_CHECK_S = 3.0  # a refused takeoff: how long to look for the climb it may have started anyway
 FINAL_MOVE_MAX_S = 15.0  # the last metre to the estimate, at most
 MODE_COMMANDS = (176, 11)  # MAV_CMD_DO_SET_MODE; ArduPilot acks a SET_MODE message (#11) as command 11
@@ -54,7 +55,7 @@ class Phases:
         self.owed_action: str | None = None  # a final action a stop interrupted
         self.offered = False  # a hover is streamed for the pilot's handover
         self.outside_warned: str | None = None
-        self.requested: dict[str, float] = {}  # when each awaited message was last asked for
+        self.requested: dict[str, tuple[int, float]] = {}  # awaited message: (requests, last request)
         self.lost_reason = "the pilot took the vehicle"  # why OVERRIDDEN: the pilot, or a disarm
         self.lost_disarmed = False
 
@@ -117,8 +118,16 @@ class Phases:
             m.statustext(f"vehicle disarmed ({mode}): stopped", MAV_SEVERITY_WARNING)
         else:
             m.counters.overrides += 1
-            self.lost_reason, self.lost_disarmed = "the pilot took the vehicle", False
-            m.statustext(f"pilot took over ({mode}): stopped", MAV_SEVERITY_WARNING)
+            quiet = m.causes.quiet_before(tr.time_s)
+            if quiet is not None:  # the autopilot's own loss failsafe, most likely, not the pilot
+                m.causes.note(tr.time_s, f"link quiet {quiet:.1f} s")
+                self.lost_reason = (f"the autopilot left {ap.companion_mode} for {mode} after the link was "
+                                    f"quiet {quiet:.1f} s (its setpoint-loss failsafe?)")
+            else:
+                self.lost_reason = "the pilot took the vehicle"
+            self.lost_disarmed = False
+            m.statustext(f"{self.lost_reason} ({mode}): stopped", MAV_SEVERITY_WARNING)
+        m.causes.note(tr.time_s, self.lost_reason)
 
     async def while_in(self, state: State, link: Link, ap: Autopilot) -> None:
         """What a state asks for on every tick in which nothing changes."""
@@ -126,12 +135,28 @@ class Phases:
         if state is State.WAIT_POSITION:
             for name, missing in (("HOME_POSITION", link.latest(HomePosition) is None),
                                   ("GPS_GLOBAL_ORIGIN", m.observe.frame_origin(ap) is None)):
-                if missing and m.now() - self.requested.get(name, -math.inf) >= REQUEST_PERIOD_S:
-                    self.requested[name] = m.now()
-                    with contextlib.suppress(CommandTimeout, CommandRejected):
-                        await link.request_message(name, timeout_s=0.5)
+                if missing:
+                    await self._request(link, name)
         elif state is State.WAIT_HANDOVER:
             self._offer_hover(link)
+
+    async def _request(self, link: Link, name: str) -> None:
+        """Ask for a message the mission waits for: at most once per REQUEST_PERIOD_S, one
+        COMMAND_LONG each time (no resend: the next request is the retry), and after
+        REQUEST_GIVE_UP requests not any more, with one warning (ArduPilot cannot send
+        GPS_GLOBAL_ORIGIN before its EKF origin is set; asking faster changes nothing)."""
+        m = self.m
+        sent, last = self.requested.get(name, (0, -math.inf))
+        if sent >= REQUEST_GIVE_UP or m.now() - last < REQUEST_PERIOD_S:
+            return
+        self.requested[name] = (sent + 1, m.now())
+        if sent + 1 == REQUEST_GIVE_UP:
+            text = (f"{name}: asked {REQUEST_GIVE_UP} times without it; not asking again (still "
+                    "waiting for the autopilot to send it)")
+            log.warning(text)
+            m.event("warning", text=text)
+        with contextlib.suppress(CommandTimeout, CommandRejected):
+            await link.request_message(name, timeout_s=REQUEST_PERIOD_S / 2, retries=0)
 
     def _offer_hover(self, link: Link) -> None:
         """Stream a hover for the pilot's switch once the vehicle is armed and airborne in the
@@ -148,7 +173,7 @@ class Phases:
             if self.outside_warned is None:
                 log.warning("no handover: %s", outside)
                 m.event("warning", text=f"no handover: {outside}")
-                m.statustext(f"fly into the area: {outside}"[:50], MAV_SEVERITY_WARNING)
+                m.statustext(f"fly into the area: {outside}", MAV_SEVERITY_WARNING)
             self.outside_warned = outside
             m.commanded.set(None)  # rebuilt inside
         self.offered = False
@@ -205,7 +230,7 @@ class Phases:
             m.counters.overrides += 1
             m.statustext(f"{taken}: stopped", MAV_SEVERITY_WARNING)
             m.event("warning", text=f"{taken} during the final action ({action}); nothing more sent")
-            m.outcomes.action = f"{action} not sent: {taken}"[:60]
+            m.outcomes.action = f"{action} not sent: {taken}"
             return
         await self.hand_back(ap, action)
         m.outcomes.action = f"{action} after localized"

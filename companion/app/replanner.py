@@ -35,7 +35,7 @@ class Replanner:
         """Too many failed replans in a row: why, else ""."""
         if self.consecutive_failures < self.m.cfg.mission.max_planner_failures:
             return ""
-        return f"{self.consecutive_failures} planner failures: {self.last_error}"[:60]
+        return f"{self.consecutive_failures} planner failures: {self.last_error}"
 
     async def loop(self) -> None:
         m = self.m
@@ -82,9 +82,12 @@ class Replanner:
                 horizon_s=None if res is None else res.trajectory.duration_s,
                 end=None if res is None else [float(x) for x in res.trajectory.end],
                 t_start=t_start, explore=req.explore)
-        if ok and res is not None and m.sup.plans:
-            self.consecutive_failures = 0
-            m.commanded.queue(res.trajectory)
+        if ok and res is not None:
+            if m.sup.plans:
+                self.consecutive_failures = 0
+                m.commanded.queue(res.trajectory)
+            else:  # the state moved on during the solve (localized, a hold): not a failure, not used
+                log.debug("replan done after planning stopped (%s); dropped", m.sup.state)
             return
         m.counters.planner_failures += 1
         self.consecutive_failures += 1

@@ -45,6 +45,7 @@ def build_report(res: MissionResult, cfg: Config, *, truth_ne_m: tuple[float, fl
         "final_state": res.final_state,
         "reason": res.reason,
         "stopped_by": res.stopped_by,
+        "causes": res.causes,
         "origin_lla": res.origin_lla,
         "counters": vars(res.counters),
         "solve_time_ms": _stats_ms(res.solve_times_s),

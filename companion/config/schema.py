@@ -206,9 +206,10 @@ class LinkConfig:
     target_system: int = num(1, ge=1, le=255)
     target_component: int = num(1, ge=0, le=255)
     heartbeat_timeout_s: float = num(3.0, gt=0.0, le=60.0,
-                                     doc="no autopilot HEARTBEAT -> link lost; >= 2 s (1 Hz HEARTBEAT)")
+                                     doc="nothing from the autopilot this long -> link lost; >= 2 s")
     command_timeout_s: float = num(1.0, gt=0.0, le=30.0)
-    command_retries: int = num(3, ge=0, le=20)
+    command_retries: int = num(6, ge=0, le=20, doc="resends of an unanswered command: 7 attempts fail "
+                                                   "0.08 % of the time at 20 % loss each way")
     connect_timeout_s: float = num(60.0, gt=0.0, doc="give up if no autopilot within this")
     signing: SigningConfig = field(default_factory=SigningConfig)
 
@@ -272,6 +273,7 @@ class MissionConfig:
     fix_safety_params: bool = False
     log_dir: str = "logs"
     action_timeout_s: float = num(60.0, gt=0.0, doc="time allowed for the final action")
+    arm_timeout_s: float = num(60.0, gt=0.0, doc="keep trying to arm this long (pre-arm checks)")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
