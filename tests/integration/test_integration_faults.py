@@ -1,4 +1,4 @@
-"""Issue #7 item 4, injected faults: a degraded link, an autopilot reboot, a GPS loss.
+"""Injected faults: a degraded link, an autopilot reboot, a GPS loss.
 
 The degraded links (loss, latency, duplication, reordering at the mock, both directions where
 the flag says so): the mission still localizes the target within r_t, and at the mock no
@@ -52,13 +52,7 @@ def _assert_localized(run: MissionRun) -> None:
     ("ardupilot", ["--loss=0.1", "--latency-ms=200"]),
 ], ids=["loss", "latency", "duplicate", "reorder", "ardupilot-loss-latency"])
 def test_degraded_link_still_localizes_within_limits(run_mission, flavor: str, flags: list[str]) -> None:
-    overrides = dict(SHORT)
-    if any(f.startswith("--loss=") for f in flags):
-        # configured as for a lossy radio: at 20 % loss each way a command and its ACK both get
-        # through 64 % of the time, so the default 4 attempts all fail 1.7 % of the time (a
-        # mission sends about ten commands; most, not all, are confirmed by HEARTBEAT as well);
-        # 7 attempts fail 0.08 % of the time
-        overrides["link.command_retries"] = 6
+    overrides = dict(SHORT)  # the default link.command_retries are sized for a lossy radio
     run = run_mission(flavor, target=TARGET, seed=4, mock_extra=flags, overrides=overrides)
     _assert_localized(run)
     run.assert_setpoints_safe()
