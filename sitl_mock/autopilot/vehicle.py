@@ -29,6 +29,33 @@ log = logging.getLogger(__name__)
 M = mavlink2
 
 
+STATUSTEXT_LEN = 50  # bytes of STATUSTEXT.text
+
+
+def statustext_chunks(text: str) -> list[bytes]:
+    """`text` (UTF-8) as STATUSTEXT.text pieces, as the MAVLink 2 STATUSTEXT extension fields
+    (`id`, `chunk_seq`, message_definitions common.xml) allow: up to 50 bytes is one message
+    (id 0: "the only chunk ... emitted immediately"); a longer text is cut into 50-byte chunks
+    sent with one non-zero id and chunk_seq 0, 1, ..., never inside a UTF-8 character; "any
+    null character in the text field is taken to mean this was the last chunk", so a text whose
+    length is a multiple of 50 ends with an empty chunk. (PX4's MavlinkStreamStatustext,
+    src/modules/mavlink/streams/STATUSTEXT.hpp, chunks the same way but sends no empty chunk
+    after an exact multiple of 50.)"""
+    data = text.encode("utf-8")
+    if len(data) <= STATUSTEXT_LEN:
+        return [data]
+    chunks: list[bytes] = []
+    while data:
+        cut = min(STATUSTEXT_LEN, len(data))
+        while cut < len(data) and (data[cut] & 0xC0) == 0x80:  # a UTF-8 continuation byte
+            cut -= 1
+        chunks.append(data[:cut])
+        data = data[cut:]
+    if len(chunks[-1]) == STATUSTEXT_LEN:
+        chunks.append(b"")
+    return chunks
+
+
 def param_table(config: MockConfig) -> ParamTable:
     """The flavour's parameter table with the configured overrides: `params`, and
     `max_speed_m_s` / `max_accel_m_s2` for the speed and acceleration parameters unless
@@ -72,6 +99,7 @@ class Vehicle:
         # run in order once the COMMAND_ACK being answered is queued (see Commands.dispatch)
         self.after_ack: list[Callable[[], None]] = []
         self._failed_kinds: set[str] = set()  # message types / commands whose handler raised
+        self._statustext_id = 0  # the id of the last chunked STATUSTEXT
         self.boot(0.0)
 
     def boot(self, t_s: float) -> None:
@@ -96,9 +124,16 @@ class Vehicle:
         self.recorder.frames_sent += 1
 
     def statustext(self, severity: int, text: str) -> None:
+        """Send `text` as STATUSTEXT, chunked as MAVLink 2 allows (see `statustext_chunks`)."""
         log.info("STATUSTEXT %s", text)
         self.statustexts.append(text)
-        self.send(self.mav.statustext_encode(severity, text[:50].encode("ascii", "replace")))
+        chunks = statustext_chunks(text)
+        text_id = 0
+        if len(chunks) > 1:
+            self._statustext_id = self._statustext_id % 0xFFFF + 1  # 1..65535, never 0
+            text_id = self._statustext_id
+        for seq, chunk in enumerate(chunks):
+            self.send(self.mav.statustext_encode(severity, chunk, text_id, seq))
 
     def deny(self, text: str) -> int:
         """Refuse a command with a reason: PX4 answers TEMPORARILY_REJECTED, ArduPilot FAILED."""
