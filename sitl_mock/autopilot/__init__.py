@@ -10,8 +10,8 @@ the physics rate. Nothing here does I/O, sleeps or reads a clock. Undecodable fr
 (stats().bad_frames), never raised.
 
 Behaviour per flavour is documented in README.md; the rules that matter to a companion:
-- PX4: OFFBOARD is accepted only after SET_POSITION_TARGET_LOCAL_NED has streamed at > 2 Hz for
-  OFFBOARD_PRESTREAM_S; in OFFBOARD a gap longer than COM_OF_LOSS_T triggers COM_OBL_RC_ACT
+- PX4: OFFBOARD is accepted when a setpoint arrived within COM_OF_LOSS_T (PX4's offboard
+  check); in OFFBOARD no setpoint for COM_OF_LOSS_T triggers COM_OBL_RC_ACT
   (no RC: 0/1/2 -> Descend, reported as AUTO.LAND; 3 RTL; 4 Land; 5 Hold; 6/7 disarm).
 - ArduPilot: streams only HEARTBEAT/STATUSTEXT until asked; GUIDED setpoints move the vehicle
   only after MAV_CMD_NAV_TAKEOFF; a setpoint older than GUID_TIMEOUT has its velocity and

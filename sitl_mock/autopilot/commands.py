@@ -119,7 +119,7 @@ class Arming:
                     return v.deny("Arming denied: no position estimate" if v.is_px4
                                   else "PreArm: Need Position Estimate")
                 if v.is_px4 and v.mode.name == "OFFBOARD" and not (
-                        self._guidance.offboard_stream_ok(v.t_s)):
+                        self._guidance.offboard_available(v.t_s)):
                     return v.deny("Arming denied: no offboard signal")
                 if v.mode.behaviour in (Behaviour.RTL, Behaviour.LAND, Behaviour.DESCEND):
                     return v.deny("Arming denied: mode not armable" if v.is_px4

@@ -4,9 +4,10 @@ flight controller tracks.
 Setpoints: SET_POSITION_TARGET_LOCAL_NED in LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED and
 BODY_OFFSET_NED; SET_POSITION_TARGET_GLOBAL_INT in the GLOBAL frames, converted to local NED;
 type_mask ignore bits per flavour; non-finite and unsupported-frame setpoints counted and not
-flown; the stream's liveness for PX4's OFFBOARD rules. Targets: the position held, the altitude
-held, the takeoff altitude and the RTL phase, all re-captured when a mode is entered
-(`enter_mode`). `reference()` turns mode, targets and setpoint into a `dynamics.Reference`.
+flown; PX4's offboard signal (when the last setpoint arrived, for the OFFBOARD rules).
+Targets: the position held, the altitude held, the takeoff altitude and the RTL phase, all
+re-captured when a mode is entered (`enter_mode`). `reference()` turns mode, targets and
+setpoint into a `dynamics.Reference`.
 """
 
 from __future__ import annotations
@@ -27,8 +28,6 @@ from sitl_mock.geo import GeoPoint, geodetic_to_ned
 log = logging.getLogger(__name__)
 
 M = mavlink2
-OFFBOARD_PRESTREAM_S = 1.0  # PX4: setpoints must have streamed this long before OFFBOARD
-OFFBOARD_MAX_GAP_S = 0.5  # ... at > 2 Hz
 TAKEOFF_DONE_TOL_M = 0.3
 LAND_FAST_ABOVE_M = 10.0  # above this height LAND descends at the descent limit
 
@@ -87,7 +86,10 @@ class Guidance:
         self._guided_takeoff_t: float | None = None
         self._rtl_phase = 0
         self.setpoint: Setpoint | None = None
-        self._sp_stream_start: float | None = None
+        # PX4: when the last setpoint that counts as an offboard signal arrived (see
+        # `offboard_available`), and whether it commanded position or velocity
+        self.offboard_signal_t: float | None = None
+        self._offboard_signal_needs_position = False
         self._guid_timed_out = False
 
     # ------------------------------------------------------------------ modes and targets
@@ -137,13 +139,22 @@ class Guidance:
         """RTL has reached home and descends."""
         return self._rtl_phase == 2
 
-    def offboard_stream_ok(self, now_s: float) -> bool:
-        """PX4: setpoints have streamed at > 2 Hz for OFFBOARD_PRESTREAM_S."""
-        sp = self.setpoint
-        if sp is None or self._sp_stream_start is None:
+    def offboard_available(self, now_s: float) -> bool:
+        """PX4: is there an offboard signal now, i.e. did a setpoint arrive within COM_OF_LOSS_T?
+
+        As PX4's OffboardChecks::checkAndReport
+        (src/modules/commander/HealthAndArmingChecks/checks/offboardCheck.cpp): the offboard
+        control mode is available while `now < last offboard_control_mode + COM_OF_LOSS_T`,
+        and not if it commands position or velocity without a valid local position/velocity;
+        otherwise `offboard_control_signal_lost` is set, which the OFFBOARD mode requirement
+        (checks/modeCheck.cpp, "No offboard signal") turns into a refused switch, a refused arm
+        and, in OFFBOARD, the offboard-loss failsafe. No minimum stream duration or rate: one
+        setpoint just before the switch is enough (MAVSDK's offboard example does exactly
+        that)."""
+        t = self.offboard_signal_t
+        if t is None or not now_s < t + self._v.params.get("COM_OF_LOSS_T"):
             return False
-        return (now_s - sp.t_s <= OFFBOARD_MAX_GAP_S
-                and now_s - self._sp_stream_start >= OFFBOARD_PRESTREAM_S - 1e-6)
+        return not self._offboard_signal_needs_position or self._v.position_valid(now_s)
 
     # ------------------------------------------------------------------ setpoint messages
 
@@ -232,10 +243,8 @@ class Guidance:
         used += [] if mask & _YAW_RATE_BIT else [msg.yaw_rate]
         non_finite = not all(math.isfinite(x) for x in used)
         v.recorder.setpoint(now_s, mask, pos, vel, acc, non_finite=non_finite)
-        # stream liveness (PX4 offboard rules) counts every setpoint that arrives
-        prev = self.setpoint.t_s if self.setpoint is not None else None
-        if prev is None or now_s - prev > OFFBOARD_MAX_GAP_S or self._sp_stream_start is None:
-            self._sp_stream_start = now_s
+        if v.is_px4:
+            self._offboard_signal(now_s, pos, vel, acc)
         nothing = all(not math.isfinite(x) for x in pos + vel + acc)
         if non_finite or nothing:
             v.recorder.setpoints_rejected += 1
@@ -249,6 +258,19 @@ class Guidance:
             return
         self.setpoint = Setpoint(now_s, mask, pos, vel, acc, yaw, yaw_rate)
         self._guid_timed_out = False
+
+    def _offboard_signal(self, now_s: float, pos: Vec3, vel: Vec3, acc: Vec3) -> None:
+        """PX4's MavlinkReceiver::handle_message_set_position_target_local_ned (and _global_int),
+        src/modules/mavlink/mavlink_receiver.cpp, publishes offboard_control_mode with each
+        setpoint, in any mode: position / velocity / acceleration set where that vector, after
+        the type_mask, is not all NaN; a setpoint with none of them publishes nothing. That
+        message's timestamp is what the offboard check compares with COM_OF_LOSS_T."""
+        def used(vec: Vec3) -> bool:
+            return not all(math.isnan(x) for x in vec)
+
+        if used(pos) or used(vel) or used(acc):
+            self.offboard_signal_t = now_s
+            self._offboard_signal_needs_position = used(pos) or used(vel)
 
     # ------------------------------------------------------------------ reference
 

@@ -1,7 +1,8 @@
 """Flight-mode changes and failsafes.
 
 `Modes`: mode requests (DO_SET_MODE, SET_MODE, NAV_LAND, NAV_RETURN_TO_LAUNCH) and their
-refusals (a mode that needs a position without one; PX4's OFFBOARD without a setpoint stream),
+refusals (a mode that needs a position without one; PX4's OFFBOARD without a setpoint within
+COM_OF_LOSS_T),
 answered as each flavour answers; the pilot's mode switch, which no check stops.
 `Failsafes`: the position estimate (home is set when it first becomes valid; losing it while
 flying in a position mode lands: PX4 Descend after COM_POS_FS_DELAY, ArduPilot LAND at once) and
@@ -27,12 +28,25 @@ log = logging.getLogger(__name__)
 M = mavlink2
 
 
+MAV_COMP_ID_MISSIONPLANNER = 190  # a ground station (MAVSDK's default component id as one)
+
+# PX4's names of its navigation states in "Switching to %s is currently not available"
+# (mode_util::nav_state_names, src/modules/commander/ModeUtil/conversions.hpp)
+PX4_NAV_STATE_NAMES = {
+    "MANUAL": "Manual", "ALTCTL": "Altitude", "POSCTL": "Position", "AUTO.LOITER": "Hold",
+    "AUTO.RTL": "Return", "AUTO.TAKEOFF": "Takeoff", "AUTO.LAND": "Land",
+    "OFFBOARD": "Offboard", "STABILIZED": "Stabilized",
+}
+PX4_REJECT_PRINT_INTERVAL_S = 1.0  # Commander::printRejectMode prints at most once a second
+
+
 class Modes:
     """Mode requests from the link and from the pilot."""
 
     def __init__(self, vehicle: Vehicle, guidance: Guidance) -> None:
         self._v = vehicle
         self._guidance = guidance
+        self._last_reject_print_t: float | None = None
 
     def _refusal(self, spec: ModeSpec | None, now_s: float) -> str | None:
         """None if the mode may be entered now, else the reason."""
@@ -41,18 +55,30 @@ class Modes:
         if spec.needs_position and not self._v.position_valid(now_s):
             return "no position estimate"
         if self._v.is_px4 and spec.name == "OFFBOARD" and not (
-                self._guidance.offboard_stream_ok(now_s)):
-            return "no offboard setpoint stream"
+                self._guidance.offboard_available(now_s)):
+            return "no offboard signal"
         return None
 
-    def request(self, spec: ModeSpec | None, now_s: float) -> int:
-        """A mode change asked over the link: the MAV_RESULT, with a STATUSTEXT if refused."""
+    def request(self, spec: ModeSpec | None, now_s: float, announce: bool = True) -> int:
+        """A mode change asked over the link: the MAV_RESULT, with a STATUSTEXT if refused.
+
+        PX4 (Commander::handle_command, src/modules/commander/Commander.cpp): a refused switch
+        is TEMPORARILY_REJECTED; Commander::printRejectMode sends "Switching to <mode> is
+        currently not available" (MAV_SEVERITY_CRITICAL, at most once a second), for
+        DO_SET_MODE only when it came from a ground station (source component 190), always for
+        NAV_LAND and NAV_RETURN_TO_LAUNCH: `announce` says which. ArduPilot answers FAILED."""
         v = self._v
         reason = self._refusal(spec, now_s)
         if reason is not None:
             name = spec.name if spec else "?"
+            log.info("mode change to %s refused: %s", name, reason)
             if v.is_px4:
-                v.statustext(M.MAV_SEVERITY_CRITICAL, f"Switching to {name} denied: {reason}")
+                last = self._last_reject_print_t
+                if announce and (last is None or now_s - last > PX4_REJECT_PRINT_INTERVAL_S):
+                    self._last_reject_print_t = now_s
+                    shown = PX4_NAV_STATE_NAMES.get(name, name)
+                    v.statustext(M.MAV_SEVERITY_CRITICAL,
+                                 f"Switching to {shown} is currently not available")
                 return M.MAV_RESULT_TEMPORARILY_REJECTED
             v.statustext(M.MAV_SEVERITY_WARNING, f"Flight mode change failed: {reason}")
             return M.MAV_RESULT_FAILED
@@ -76,7 +102,10 @@ class Modes:
         if not v.for_us(msg.target_system):
             return
         if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            result = self.request(mode_by_custom(v.flavour, msg.custom_mode), now_s)
+            # PX4's MavlinkReceiver turns SET_MODE into a DO_SET_MODE vehicle command from the
+            # sender's component: announced as a DO_SET_MODE from it would be
+            result = self.request(mode_by_custom(v.flavour, msg.custom_mode), now_s,
+                                  announce=msg.get_srcComponent() == MAV_COMP_ID_MISSIONPLANNER)
         else:
             result = M.MAV_RESULT_DENIED
         # ArduPilot acks SET_MODE with command = message id 11; PX4 turns it into a
@@ -105,9 +134,9 @@ class Modes:
         if v.is_px4:
             main, sub = iparam(cmd, 1), iparam(cmd, 2)
             custom = (sub << 24) | (main << 16)
-        else:
-            custom = iparam(cmd, 1)
-        return self.request(mode_by_custom(v.flavour, custom), v.t_s)
+            return self.request(mode_by_custom(v.flavour, custom), v.t_s,
+                                announce=cmd.src_component == MAV_COMP_ID_MISSIONPLANNER)
+        return self.request(mode_by_custom(v.flavour, iparam(cmd, 1)), v.t_s)
 
 
 class Failsafes:
@@ -160,11 +189,15 @@ class Failsafes:
                                                False, land.base_flags))
 
     def check_offboard(self, now_s: float) -> None:
+        """PX4 in OFFBOARD: no setpoint for COM_OF_LOSS_T -> offboard_control_signal_lost
+        (offboardCheck.cpp, as `Guidance.offboard_available`) -> the COM_OBL_RC_ACT failsafe.
+        Entered without a signal (the pilot's switch): the loss time counts from the switch."""
         v = self._v
         if v.is_px4 and v.mode.name == "OFFBOARD":
-            sp = self._guidance.setpoint
-            last = sp.t_s if sp is not None else v.mode_t
-            if now_s - last > v.params.get("COM_OF_LOSS_T"):
+            last = self._guidance.offboard_signal_t
+            if last is None:
+                last = v.mode_t
+            if now_s - last >= v.params.get("COM_OF_LOSS_T"):
                 self._offboard_lost()
 
     def _offboard_lost(self) -> None:

@@ -221,30 +221,45 @@ def _px4_flying(config: MockConfig = PX4) -> Harness:
     return h
 
 
-def test_px4_offboard_refused_without_prior_stream() -> None:
+def test_px4_offboard_needs_a_setpoint_within_com_of_loss_t() -> None:
+    """PX4's offboard check: a setpoint within COM_OF_LOSS_T (1 s) makes OFFBOARD available."""
     h = _px4_flying()
-    assert h.set_mode_px4(6) == M.MAV_RESULT_TEMPORARILY_REJECTED
-    assert any("OFFBOARD denied" in m.text for m in h.of("STATUSTEXT"))
-    # a single setpoint (what MAVSDK sends on set_position_ned before start) is not enough
+    assert h.set_mode_px4(6) == M.MAV_RESULT_TEMPORARILY_REJECTED  # no setpoint at all
     h.setpoint(POS_ONLY, (0, 0, -10))
-    h.run(0.2)
-    assert h.set_mode_px4(6) == M.MAV_RESULT_TEMPORARILY_REJECTED
-    # a 1 Hz stream is not enough either (needs > 2 Hz)
-    h.run(3.0, every_s=1.0, each=lambda: h.setpoint(POS_ONLY, (0, 0, -10)))
-    assert h.set_mode_px4(6) == M.MAV_RESULT_TEMPORARILY_REJECTED
-    h.run(0.6, every_s=0.1, each=lambda: h.setpoint(POS_ONLY, (0, 0, -10)))
-    assert h.set_mode_px4(6) == M.MAV_RESULT_TEMPORARILY_REJECTED  # too short
-    h.run(0.6, every_s=0.1, each=lambda: h.setpoint(POS_ONLY, (0, 0, -10)))
+    h.run(1.1)
+    assert h.set_mode_px4(6) == M.MAV_RESULT_TEMPORARILY_REJECTED  # the last one is too old
+    h.setpoint(0b110111111111, (0, 0, -10))  # ignores position, velocity and acceleration
+    assert h.set_mode_px4(6) == M.MAV_RESULT_TEMPORARILY_REJECTED  # is no offboard signal
+    assert h.ap.mode.name == "AUTO.LOITER"
+    h.setpoint(POS_ONLY, (0, 0, -10))  # one setpoint, then the switch at once (MAVSDK's way)
     assert h.set_mode_px4(6) == M.MAV_RESULT_ACCEPTED
-    h.run(1.0)
+    h.run(1.0, every_s=0.1, each=lambda: h.setpoint(POS_ONLY, (0, 0, -10)))
     hb = h.take("HEARTBEAT")[-1]
     assert hb.custom_mode == px4_custom_mode(6) and hb.base_mode == 145  # as recorded
+
+
+def test_px4_refused_switch_statustext_goes_to_a_ground_station_only() -> None:
+    """Commander::printRejectMode: for DO_SET_MODE only when sent by component 190 (a GCS,
+    MAVSDK's default), at most once a second; the ACK is TEMPORARILY_REJECTED either way."""
+    h = _px4_flying()
+    h.take()
+    assert h.set_mode_px4(6) == M.MAV_RESULT_TEMPORARILY_REJECTED  # from 191, the companion
+    assert not h.of("STATUSTEXT")
+    h.tx = M.MAVLink(None, srcSystem=255, srcComponent=190)  # now a ground station sends
+    assert h.set_mode_px4(6) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert [m.text for m in h.of("STATUSTEXT")] == [
+        "Switching to Offboard is currently not available"]
+    assert h.set_mode_px4(6) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert not h.of("STATUSTEXT")  # within a second of the last one
+    h.run(1.1)
+    assert h.set_mode_px4(6) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert [m.severity for m in h.of("STATUSTEXT")] == [M.MAV_SEVERITY_CRITICAL]
 
 
 def _px4_offboard_then_stop(config: MockConfig) -> Harness:
     h = _px4_flying(config)
     stream = lambda: h.setpoint(POS_VEL, (20, 0, -10), (3.0, 0, 0))  # noqa: E731
-    h.run(1.2, every_s=0.05, each=stream)
+    h.run(0.2, every_s=0.05, each=stream)
     assert h.set_mode_px4(6) == 0
     h.run(3.0, every_s=0.05, each=stream)
     assert h.ap.mode.name == "OFFBOARD"

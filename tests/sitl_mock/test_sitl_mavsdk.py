@@ -1,12 +1,9 @@
 """MAVSDK (the native `mavsdk` 4.x binding) drives the PX4-flavour mock over UDP.
 
 Like PX4 SITL, the mock sends to udpout 127.0.0.1:PORT and MAVSDK listens there (udpin).
-Note for MAVSDK users: after the first `Offboard.set_*()` MAVSDK 4.x streams the last setpoint
-by itself at ~20 Hz of real time, before and after `start()`. The mock, like PX4, accepts
-OFFBOARD only after > 2 Hz for ~1 s of simulated time, so `start()` right after the first
-`set_*()` is refused and `start()` after waiting ~1.5 s of simulated time is accepted. At
-SPEEDUP 3 MAVSDK's 20 Hz is ~6.7 Hz of simulated time; at --speedup >= 10 it would be <= 2 Hz,
-too slow for the offboard rules.
+After the first `Offboard.set_*()` MAVSDK 4.x streams the last setpoint by itself at ~20 Hz of
+real time, before and after `start()`; the mock, like PX4, accepts OFFBOARD when a setpoint
+arrived within COM_OF_LOSS_T, so `start()` right after the first `set_*()` is accepted.
 """
 
 from __future__ import annotations
@@ -24,7 +21,7 @@ from sitl_mock import Flavour, MockConfig, MockSitl
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync  # noqa: E402
-from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, PositionNedYaw  # noqa: E402
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw  # noqa: E402
 from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
 
@@ -41,15 +38,6 @@ async def first(gen: AsyncIterator[T], pred: Callable[[T], bool], timeout_s: flo
             if pred(item):
                 return item
     raise AssertionError("subscription ended")  # pragma: no cover
-
-
-async def stream_setpoint(off: Any, sitl: MockSitl, sp: Any, sim_s: float) -> int:
-    """Set the setpoint once and let MAVSDK stream it (20 Hz real) for sim_s simulated s;
-    returns how many setpoints the mock received meanwhile."""
-    n0 = sitl.stats().setpoints_received
-    await off.set_position_ned(sp)
-    await sitl.wait_sim_time(sitl.sim_time_s + sim_s)
-    return sitl.stats().setpoints_received - n0
 
 
 async def _fly() -> None:
@@ -86,14 +74,9 @@ async def _fly() -> None:
             assert pv.position.down_m == pytest.approx(-10.0, abs=0.4)
             assert await tel.in_air()
 
-            # OFFBOARD right after the first setpoint is refused (the stream MAVSDK starts
-            # with it is younger than 1 s) ...
+            # OFFBOARD right after the first setpoint is accepted, as on PX4 (its offboard
+            # check wants a setpoint within COM_OF_LOSS_T, nothing more)
             await off.set_position_ned(PositionNedYaw(0.0, 0.0, -10.0, 0.0))
-            with pytest.raises(OffboardError):
-                await off.start()
-            # ... and accepted once MAVSDK's own stream has run > 2 Hz for about a second
-            n = await stream_setpoint(off, sitl, PositionNedYaw(0.0, 0.0, -10.0, 0.0), 1.5)
-            assert n >= 6  # one set_position_ned(), ~10 sent: 0.5 s real at 20 Hz
             await off.start()
             await first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 10.0)
 
