@@ -146,6 +146,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speedup", type=float, default=1.0)
     p.add_argument("--ekf-delay", type=float, default=None,
                    help="s until position is valid (default px4 1, ardupilot 3)")
+    p.add_argument("--ready-after", type=float, default=None, metavar="S",
+                   help="s after boot until the pre-arm checks pass and arming is accepted "
+                        "(default px4 3, ardupilot 2; 0: at boot); simulated time")
     p.add_argument("--max-speed", type=float, default=None, help="m/s horizontal")
     p.add_argument("--max-accel", type=float, default=None, help="m/s^2 horizontal")
     p.add_argument("--wind", default="0,0,0", help="N,E,D m/s")
@@ -221,6 +224,7 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
     return MockConfig(flavour=flavour, home=home, target_ned_m=target,
                       start_ned_m=(start_n, start_e), seed=args.seed,
                       speedup=args.speedup, ekf_delay_s=args.ekf_delay,
+                      ready_after_s=args.ready_after,
                       max_speed_m_s=args.max_speed, max_accel_m_s2=args.max_accel,
                       wind_ned_m_s=(wn, we, wd), pos_noise_m=args.pos_noise,
                       params=params, beacon=beacon, faults=faults, signing=signing)

@@ -107,6 +107,9 @@ class MockConfig:
     speedup: float = 1.0
     physics_hz: float = 50.0
     ekf_delay_s: float | None = None  # None: flavour default (PX4 1 s, ArduPilot 3 s)
+    # s after boot until the autopilot's pre-arm checks pass; None: flavour default (see
+    # `effective_ready_after_s`); 0: ready at boot (arming then only waits for the position)
+    ready_after_s: float | None = None
     max_speed_m_s: float | None = None  # None: the parameter table's default
     max_accel_m_s2: float | None = None
     wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -127,9 +130,28 @@ class MockConfig:
             raise ValueError("pos_noise_m must be >= 0")
         if not all(math.isfinite(x) for x in self.start_ned_m):
             raise ValueError("start_ned_m must be finite")
+        if self.ready_after_s is not None and not (
+                math.isfinite(self.ready_after_s) and self.ready_after_s >= 0):
+            raise ValueError(f"ready_after_s must be a number >= 0, got {self.ready_after_s}")
 
     @property
     def effective_ekf_delay_s(self) -> float:
         if self.ekf_delay_s is not None:
             return self.ekf_delay_s
         return 1.0 if self.flavour is Flavour.PX4 else 3.0
+
+    @property
+    def effective_ready_after_s(self) -> float:
+        """When the pre-arm checks pass, s of simulated time after (re)boot.
+
+        PX4 3 s: in both recorded PX4 SITL flights (/work/shared/data) SYS_STATUS sets
+        MAV_SYS_STATUS_PREARM_CHECK 4.3 s and 4.6 s after boot (time_boot_ms), well after
+        HOME_POSITION and the local position (1.2-2.2 s); an ARM at 3.3 s was TEMPORARILY_REJECTED.
+        The mock keeps that order (position at --ekf-delay, 1 s; ready at 3 s), shortened so that
+        tests do not wait long. ArduPilot 2 s: in the recorded ArduCopter SITL boot the pre-arm
+        checks passed (AHRS healthy) at 23.5 s, after the EKF had aligned (5.9 s) and before it
+        used GPS (41.6 s); the mock compresses the same order into its 3 s --ekf-delay: EKF
+        aligning at 1.5 s, pre-arm checks at 2 s, position at 3 s."""
+        if self.ready_after_s is not None:
+            return self.ready_after_s
+        return 3.0 if self.flavour is Flavour.PX4 else 2.0

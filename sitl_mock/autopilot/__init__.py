@@ -13,6 +13,9 @@ Behaviour per flavour is documented in README.md; the rules that matter to a com
 - PX4: OFFBOARD is accepted when a setpoint arrived within COM_OF_LOSS_T (PX4's offboard
   check); in OFFBOARD no setpoint for COM_OF_LOSS_T triggers COM_OBL_RC_ACT
   (no RC: 0/1/2 -> Descend, reported as AUTO.LAND; 3 RTL; 4 Land; 5 Hold; 6/7 disarm).
+- Both: arming is refused until the pre-arm checks pass, --ready-after s after (re)boot (PX4
+  TEMPORARILY_REJECTED "Arming denied: Resolve system health failures first"; ArduPilot FAILED
+  "PreArm: <check>"), and SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK health bit says so.
 - ArduPilot: streams only HEARTBEAT/STATUSTEXT until asked; GUIDED setpoints move the vehicle
   only after MAV_CMD_NAV_TAKEOFF; a setpoint older than GUID_TIMEOUT has its velocity and
   acceleration zeroed and the vehicle holds its position target.

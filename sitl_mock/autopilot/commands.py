@@ -4,7 +4,8 @@
 exactly one COMMAND_ACK: the handler's result, UNSUPPORTED without a handler, DENIED for a
 NaN/inf parameter the handler needs as a number (`BadParam`), FAILED if the handler raises;
 what a handler queued on `Vehicle.after_ack` goes out after the ACK. `Arming` holds the
-commands that arm, disarm and take off, the landed state and the auto-disarm timers.
+commands that arm, disarm and take off, each flavour's arming checks (the boot readiness,
+--ready-after; the position; the mode), the landed state and the auto-disarm timers.
 """
 
 from __future__ import annotations
@@ -108,6 +109,46 @@ class Arming:
         self._ground_since: float | None = t_s
         self._has_flown = False
 
+    def px4_failed_check(self, now_s: float) -> str | None:
+        """PX4: the first health and arming check that fails for the current mode (what
+        `HealthAndArmingChecks::canArm(nav_state)` would refuse), as the check's event text, or
+        None. The boot: until --ready-after, as the recorded PX4 SITL flights show (before its
+        first health report with a valid position, PX4 reports check_modes_local_pos /
+        check_modes_global_pos); then the mode requirements of checks/modeCheck.cpp."""
+        v = self._v
+        if not v.prearm_ready(now_s):
+            return "pre-arm checks not passed yet (booting)"
+        if not v.position_valid(now_s):
+            return "No valid global position estimate"  # check_modes_global_pos
+        if v.mode.name == "OFFBOARD" and not self._guidance.offboard_available(now_s):
+            return "No offboard signal"  # check_modes_offboard_signal
+        if v.mode.behaviour in (Behaviour.RTL, Behaviour.LAND, Behaviour.DESCEND):
+            return "Mode not suitable for arming"  # check_modes_cannot_takeoff
+        return None
+
+    def ardupilot_prearm_failure(self, now_s: float) -> str | None:
+        """ArduPilot: the failing pre-arm check's STATUSTEXT, or None.
+
+        AP_Arming_Copter::mandatory_gps_checks (ArduCopter/AP_Arming.cpp) checks the AHRS first
+        (`AP::ahrs().pre_arm_check()`, which says "Not healthy" while the AHRS is not healthy,
+        libraries/AP_AHRS/AP_AHRS.cpp), reported through AP_Arming::check_failed as "PreArm:
+        AHRS: Not healthy"; then "Need Position Estimate" without a position. The mock's AHRS is
+        healthy from --ready-after on; it needs the position in every mode (ArduCopter only in
+        modes that require GPS)."""
+        v = self._v
+        if not v.prearm_ready(now_s):
+            return "PreArm: AHRS: Not healthy"
+        if not v.position_valid(now_s):
+            return "PreArm: Need Position Estimate"
+        return None
+
+    def prearm_ok(self, now_s: float) -> bool:
+        """What SYS_STATUS reports as MAV_SYS_STATUS_PREARM_CHECK in health: PX4's
+        `can_arm_mode_flags` for the current mode (SYS_STATUS.hpp), ArduPilot's pre-arm checks."""
+        if self._v.is_px4:
+            return self.px4_failed_check(now_s) is None
+        return self.ardupilot_prearm_failure(now_s) is None
+
     def cmd_arm_disarm(self, cmd: Command) -> int:
         v = self._v
         force = abs(cmd.params[1] - FORCE_MAGIC) < 0.5
@@ -115,15 +156,25 @@ class Arming:
             if v.armed:
                 return M.MAV_RESULT_ACCEPTED
             if not force:
-                if not v.position_valid(v.t_s):
-                    return v.deny("Arming denied: no position estimate" if v.is_px4
-                                  else "PreArm: Need Position Estimate")
-                if v.is_px4 and v.mode.name == "OFFBOARD" and not (
-                        self._guidance.offboard_available(v.t_s)):
-                    return v.deny("Arming denied: no offboard signal")
-                if v.mode.behaviour in (Behaviour.RTL, Behaviour.LAND, Behaviour.DESCEND):
-                    return v.deny("Arming denied: mode not armable" if v.is_px4
-                                  else "Arm: Mode not armable")
+                if v.is_px4:
+                    failed = self.px4_failed_check(v.t_s)
+                    if failed is not None:
+                        # Commander::arm (src/modules/commander/Commander.cpp): canArm() false
+                        # -> this text and event commander_arm_denied_resolve_failures (seen
+                        # in px4_sitl_companion_arm_rejected.tlog right after the rejected
+                        # ARM); Commander::handle_command answers TEMPORARILY_REJECTED. PX4
+                        # names the failing checks in EVENT messages only; the mock logs it.
+                        log.info("arming denied: %s", failed)
+                        return v.deny("Arming denied: Resolve system health failures first")
+                else:
+                    # AP_Arming::arm runs the pre-arm checks with reporting on; a failure is
+                    # MAV_RESULT_FAILED (GCS_MAVLINK::handle_command_component_arm_disarm,
+                    # libraries/GCS_MAVLink/GCS_Common.cpp)
+                    failure = self.ardupilot_prearm_failure(v.t_s)
+                    if failure is not None:
+                        return v.deny(failure)
+                    if v.mode.behaviour in (Behaviour.RTL, Behaviour.LAND, Behaviour.DESCEND):
+                        return v.deny("Arm: Mode not armable")
             self._arm(v.t_s)
             return M.MAV_RESULT_ACCEPTED
         if cmd.params[0] == 0.0:

@@ -55,7 +55,7 @@ class MockAutopilot:
         self._guidance = Guidance(v)
         self._arming = Arming(v, self._guidance)
         self._modes = Modes(v, self._guidance)
-        self._telemetry = Telemetry(v, self._guidance)
+        self._telemetry = Telemetry(v, self._guidance, self._arming)
         self._failsafes = Failsafes(v, self._guidance, self._arming, self._telemetry)
         missions, parameters, timesync = Missions(v), Parameters(v), Timesync(v)
         self._commands = Commands(v, {
@@ -255,6 +255,11 @@ class MockAutopilot:
     @property
     def statustexts(self) -> list[str]:
         return self._vehicle.statustexts
+
+    @property
+    def ready_to_arm(self) -> bool:
+        """The arming checks pass now (SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK health bit)."""
+        return self._arming.prearm_ok(self._vehicle.t_s)
 
     @property
     def position_valid(self) -> bool:

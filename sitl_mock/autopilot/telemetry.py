@@ -18,7 +18,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl_mock import dynamics
-from sitl_mock.autopilot.commands import BadParam, Command, iparam
+from sitl_mock.autopilot.commands import Arming, BadParam, Command, iparam
 from sitl_mock.autopilot.guidance import Guidance
 from sitl_mock.autopilot.vehicle import Vehicle
 
@@ -40,11 +40,7 @@ _SENSORS_PRESENT = (
     | M.MAV_SYS_STATUS_SENSOR_BATTERY
     | M.MAV_SYS_STATUS_PREARM_CHECK
 )
-_NEEDS_POSITION = (
-    M.MAV_SYS_STATUS_SENSOR_GPS
-    | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-    | M.MAV_SYS_STATUS_PREARM_CHECK
-)
+_NEEDS_POSITION = M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
 
 _EKF_GOOD = (
     M.EKF_ATTITUDE | M.EKF_VELOCITY_HORIZ | M.EKF_VELOCITY_VERT | M.EKF_POS_HORIZ_REL
@@ -123,9 +119,10 @@ def _clamp_int(x: float, lo: int, hi: int) -> int:
 class Telemetry:
     """Message builders by id, and the streams due at each step."""
 
-    def __init__(self, vehicle: Vehicle, guidance: Guidance) -> None:
+    def __init__(self, vehicle: Vehicle, guidance: Guidance, arming: Arming) -> None:
         self._v = vehicle
         self._guidance = guidance
+        self._arming = arming
         self._generators: dict[int, Callable[[], Any]] = {
             M.MAVLINK_MSG_ID_HEARTBEAT: self._msg_heartbeat,
             M.MAVLINK_MSG_ID_SYS_STATUS: self._msg_sys_status,
@@ -250,8 +247,13 @@ class Telemetry:
             base |= M.MAV_MODE_FLAG_SAFETY_ARMED
         if v.armed:
             status = M.MAV_STATE_ACTIVE
-        elif not v.is_px4 and not v.position_valid(v.t_s) and (
-                v.t_s - v.boot_t) < 2.0:
+        elif v.is_px4:
+            # PX4 reports STANDBY once its pre-flight checks pass, UNINIT before (HEARTBEAT
+            # stream, src/modules/mavlink/streams/HEARTBEAT.hpp; in both recorded PX4 SITL
+            # flights system_status goes 0 -> 3 with the SYS_STATUS pre-arm bit)
+            status = (M.MAV_STATE_STANDBY if self._arming.prearm_ok(v.t_s)
+                      else M.MAV_STATE_UNINIT)
+        elif not v.position_valid(v.t_s) and (v.t_s - v.boot_t) < 2.0:
             status = M.MAV_STATE_BOOT
         else:
             status = M.MAV_STATE_STANDBY
@@ -260,12 +262,41 @@ class Telemetry:
                                       v.mode.custom_mode, status, 3)
 
     def _msg_sys_status(self) -> Any:
+        """SYS_STATUS sensor bits; MAV_SYS_STATUS_PREARM_CHECK in health when arming's checks
+        pass now (`Arming.prearm_ok`), clear before --ready-after.
+
+        PX4 (src/modules/mavlink/streams/SYS_STATUS.hpp) sets PREARM_CHECK in health only,
+        never in present/enabled (so in both recorded PX4 logs); its present bits come from
+        the commander's health report, and in the recorded logs the GPS turns present, and the
+        local position (XY_POSITION_CONTROL) healthy, in the same report that passes the
+        pre-arm checks: the mock reports them from --ready-after on. (MAVSDK's
+        `health.is_global_position_ok` is GPS present and healthy; without a GPS bit in present
+        MAVSDK falls back on GPS_RAW_INT: 3D fix and >= 8 satellites.) ArduPilot has
+        PREARM_CHECK in present and enabled and sets it in health when its pre-arm checks pass;
+        its AHRS bit is present but neither enabled nor healthy until then (recorded
+        ArduCopter SITL: both flip together, the pre-arm bit a second later)."""
         v = self._v
-        health = _SENSORS_PRESENT
-        if not v.position_valid(v.t_s):
+        now = v.t_s
+        ready = v.prearm_ready(now)
+        present = _SENSORS_PRESENT
+        if v.is_px4:
+            present &= ~M.MAV_SYS_STATUS_PREARM_CHECK
+            if not ready:
+                present &= ~M.MAV_SYS_STATUS_SENSOR_GPS
+        enabled = present
+        health = present & ~M.MAV_SYS_STATUS_PREARM_CHECK
+        if not v.position_valid(now):
             health &= ~_NEEDS_POSITION
+        if not ready:
+            if v.is_px4:
+                health &= ~M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            else:
+                enabled &= ~M.MAV_SYS_STATUS_AHRS
+                health &= ~M.MAV_SYS_STATUS_AHRS
+        if self._arming.prearm_ok(now):
+            health |= M.MAV_SYS_STATUS_PREARM_CHECK
         remaining = self._battery_remaining()
-        return v.mav.sys_status_encode(_SENSORS_PRESENT, _SENSORS_PRESENT, health, 200,
+        return v.mav.sys_status_encode(present, enabled, health, 200,
                                        16200, 500 if v.armed else 50, remaining,
                                        0, 0, 0, 0, 0, 0)
 

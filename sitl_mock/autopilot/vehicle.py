@@ -164,6 +164,10 @@ class Vehicle:
     def gps_lost(self, t_s: float) -> bool:
         return any(w.contains(t_s) for w in self.config.faults.gps_loss)
 
+    def prearm_ready(self, t_s: float) -> bool:
+        """The checks that only wait for the boot to finish have passed (--ready-after)."""
+        return (t_s - self.boot_t) >= self.config.effective_ready_after_s
+
     def position_valid(self, t_s: float) -> bool:
         return (t_s - self.boot_t) >= self.config.effective_ekf_delay_s and not self.gps_lost(t_s)
 

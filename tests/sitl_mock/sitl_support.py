@@ -25,9 +25,12 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
 
 @contextlib.contextmanager
 def mavutil_over_tcp(config: MockConfig, *, source_system: int = 255, source_component: int = 190,
-                     ready_sim_s: float = 1.0) -> Iterator[tuple[MockSitlThread, Any]]:
+                     ready_sim_s: float | None = None) -> Iterator[tuple[MockSitlThread, Any]]:
     """The mock on a real TCP port and a mavutil client on it, as a ground station connects:
-    the first HEARTBEAT seen and ``ready_sim_s`` of simulated time gone (EKF ready, home set)."""
+    the first HEARTBEAT seen and ``ready_sim_s`` of simulated time gone (default: at least 1 s,
+    the EKF ready and home set, the pre-arm checks passed)."""
+    if ready_sim_s is None:
+        ready_sim_s = max(1.0, config.effective_ekf_delay_s, config.effective_ready_after_s)
     with MockSitlThread(config, "tcpin:127.0.0.1:0") as sitl:
         conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sitl.local_address[1]}",
                                           source_system=source_system, source_component=source_component,
@@ -75,6 +78,14 @@ class Harness:
                 next_call += every_s
             self.sim.advance(self.sim.t_s + self.sim.dt_s)
             self._collect()
+
+    def until_ready(self, timeout_s: float = 10.0) -> None:
+        """Run until the mock's arming checks pass (pre-arm checks after --ready-after, a
+        position): what a client waits for with SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK."""
+        end = self.sim.t_s + timeout_s
+        while not self.ap.ready_to_arm:
+            assert self.sim.t_s < end, "the mock did not become ready to arm"
+            self.run(self.sim.dt_s)
 
     def take(self, mtype: str | None = None) -> list[Any]:
         """Messages received so far (of one type), then forget all of them."""

@@ -105,12 +105,23 @@ def test_guided_takeoff_move_north_then_hold_when_stream_stops(
     assert stats.max_commanded_horizontal_speed_m_s == pytest.approx(2.0)
 
 
-def test_arming_refused_until_ekf_ready(ap_link: tuple[MockSitlThread, Any]) -> None:
+def test_arming_refused_until_prearm_checks_and_ekf_ready(
+        ap_link: tuple[MockSitlThread, Any]) -> None:
+    """ArduPilot: MAV_RESULT_FAILED with the failing pre-arm check (AHRS until --ready-after,
+    2 s, then the position until --ekf-delay, 3 s); SYS_STATUS's pre-arm bit follows."""
     sitl, conn = ap_link
     assert conn.wait_heartbeat(timeout=5) is not None
-    if sitl.sitl.sim_time_s < 2.5:
+    if sitl.sitl.sim_time_s < 1.8:
         assert command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
-        text = conn.messages["STATUSTEXT"].text  # sent just before the ACK
-        assert text.startswith("PreArm") and "Position" in text
+        assert conn.messages["STATUSTEXT"].text == "PreArm: AHRS: Not healthy"  # before the ACK
+    sitl.wait_sim_time(2.2)
+    if sitl.sitl.sim_time_s < 2.8:
+        assert command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
+        assert conn.messages["STATUSTEXT"].text == "PreArm: Need Position Estimate"
     sitl.wait_sim_time(3.5)
+    conn.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_EXTENDED_STATUS, 10, 1)
+    status = conn.recv_match(type="SYS_STATUS", blocking=True, timeout=5)
+    assert status is not None
+    for field in ("present", "enabled", "health"):
+        assert getattr(status, f"onboard_control_sensors_{field}") & M.MAV_SYS_STATUS_PREARM_CHECK
     assert command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED

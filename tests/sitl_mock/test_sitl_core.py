@@ -211,7 +211,7 @@ def test_ardupilot_params_c_cast_encoding_and_unknown_ignored() -> None:
 def _px4_flying(config: MockConfig = PX4) -> Harness:
     """PX4 flavour: armed, hovering at 10 m in AUTO.LOITER."""
     h = Harness(config)
-    h.run(1.1)
+    h.until_ready()
     h.send(h.tx.param_set_encode(1, 1, b"MIS_TAKEOFF_ALT", 10.0, M.MAV_PARAM_TYPE_REAL32))
     assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
     assert h.command(M.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7) == 0
@@ -392,7 +392,7 @@ def test_stats_record_limits_bbox_and_gaps() -> None:
 
 def test_ardupilot_guided_needs_takeoff_then_timeout_holds_target() -> None:
     h = Harness(AP)
-    h.run(1.1)
+    h.until_ready()
     assert h.set_mode_ap(4) == 0
     assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
     h.run(2.0, every_s=0.1, each=lambda: h.setpoint(POS_VEL, (20, 0, -10), (1, 0, 0)))

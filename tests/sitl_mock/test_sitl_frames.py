@@ -18,7 +18,7 @@ VEL_ONLY = 0b110111000111
 def _px4_offboard_facing_east() -> Harness:
     """Armed, OFFBOARD, hovering at (0, 0, -10) with yaw 90 deg (nose east)."""
     h = Harness(PX4)
-    h.run(1.1)
+    h.until_ready()
     assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
     assert h.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, PX4.home.alt_m + 10) == 0
     h.run(10.0)

@@ -59,7 +59,7 @@ def test_ardupilot_guided_flies_to_a_relative_alt_global_target_over_tcp() -> No
 
 
 def _px4_offboard(h: Harness, each: object) -> None:
-    h.run(1.2)
+    h.until_ready()
     assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
     assert h.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, HOME.alt_m + 5.0) == 0
     h.run(6.0)

@@ -14,7 +14,7 @@ def _offboard_at_10m(delay_s: float | None) -> Harness:
     params = {} if delay_s is None else {"COM_POS_FS_DELAY": delay_s}
     h = Harness(MockConfig(flavour=Flavour.PX4, ekf_delay_s=1.0, beacon=None, params=params,
                            faults=FaultConfig(gps_loss=(Window(20.0, 30.0),))))
-    h.run(1.1)
+    h.until_ready()
     h.send(h.tx.param_set_encode(1, 1, b"MIS_TAKEOFF_ALT", 10.0, M.MAV_PARAM_TYPE_REAL32))
     assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
     assert h.command(M.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7) == 0
