@@ -152,7 +152,9 @@ class Guidance:
         setpoint just before the switch is enough (MAVSDK's offboard example does exactly
         that)."""
         t = self.offboard_signal_t
-        if t is None or not now_s < t + self._v.params.get("COM_OF_LOSS_T"):
+        # a setpoint that arrived after the last physics step (commands are judged at the
+        # step's time) is as recent as can be: age 0, not negative
+        if t is None or not max(now_s - t, 0.0) < self._v.params.get("COM_OF_LOSS_T"):
             return False
         return not self._offboard_signal_needs_position or self._v.position_valid(now_s)
 

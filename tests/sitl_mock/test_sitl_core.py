@@ -238,6 +238,20 @@ def test_px4_offboard_needs_a_setpoint_within_com_of_loss_t() -> None:
     assert hb.custom_mode == px4_custom_mode(6) and hb.base_mode == 145  # as recorded
 
 
+def test_px4_offboard_com_of_loss_t_zero_never_has_a_signal() -> None:
+    """PX4's check is now < last setpoint + COM_OF_LOSS_T: with 0 no setpoint is recent enough,
+    not even one that arrived after the last physics step (age 0, never negative)."""
+    h = _px4_flying(MockConfig(flavour=Flavour.PX4, ekf_delay_s=1.0,
+                               params={"COM_OF_LOSS_T": 0.0}))
+    h.setpoint(POS_ONLY, (0, 0, -10))
+    assert h.set_mode_px4(6) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    h.sim.receive_data(h.tx.set_position_target_local_ned_encode(
+        0, 1, 1, M.MAV_FRAME_LOCAL_NED, POS_ONLY, 0, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0).pack(h.tx),
+        h.t + 0.01)  # arrives between two steps
+    assert h.set_mode_px4(6) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert h.ap.mode.name == "AUTO.LOITER"
+
+
 def test_px4_refused_switch_statustext_goes_to_a_ground_station_only() -> None:
     """Commander::printRejectMode: for DO_SET_MODE only when sent by component 190 (a GCS,
     MAVSDK's default), at most once a second; the ACK is TEMPORARILY_REJECTED either way."""
