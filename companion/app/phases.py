@@ -123,10 +123,11 @@ class Phases:
                 m.causes.note(tr.time_s, f"link quiet {quiet:.1f} s")
                 self.lost_reason = (f"the autopilot left {ap.companion_mode} for {mode} after the link was "
                                     f"quiet {quiet:.1f} s (its setpoint-loss failsafe?)")
+                m.statustext(f"autopilot left {ap.companion_mode} ({mode}): stopped", MAV_SEVERITY_WARNING)
             else:
                 self.lost_reason = "the pilot took the vehicle"
+                m.statustext(f"pilot took over ({mode}): stopped", MAV_SEVERITY_WARNING)
             self.lost_disarmed = False
-            m.statustext(f"{self.lost_reason} ({mode}): stopped", MAV_SEVERITY_WARNING)
         m.causes.note(tr.time_s, self.lost_reason)
 
     async def while_in(self, state: State, link: Link, ap: Autopilot) -> None:
