@@ -30,6 +30,7 @@ from typing import Any
 import pytest
 import yaml
 from pymavlink import mavutil
+from timescale import wall_s
 
 from companion.app.recorder import tlog_frames
 from companion.cli.flight import free_udp_port
@@ -83,7 +84,7 @@ def _stop(proc: subprocess.Popen[bytes], sig: int) -> None:
     if proc.poll() is None:
         proc.send_signal(sig)
         try:
-            proc.wait(timeout=10)
+            proc.wait(timeout=wall_s(10))
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
@@ -93,7 +94,7 @@ def start(tmp: Path, mock_extra: list[str]) -> Generator[Run, None, None]:
     port = free_udp_port()
     raw = yaml.safe_load(DEFAULT_CONFIG.read_text(encoding="utf-8"))
     raw["mission"]["auto_takeoff"] = True
-    raw["link"]["connect_timeout_s"] = 30.0
+    raw["link"]["connect_timeout_s"] = wall_s(30.0)
     raw["termination"]["max_time_s"] = 600.0
     cfg_path = tmp / "mission.yaml"
     cfg_path.write_text(yaml.safe_dump(raw), encoding="utf-8")
@@ -158,7 +159,7 @@ def wait_for_state(run: Run, state: str, timeout_s: float) -> dict[str, Any]:
 def kill(run: Run) -> float:
     t_kill = time.time()
     run.companion.send_signal(signal.SIGKILL)
-    assert run.companion.wait(timeout=10) == -signal.SIGKILL
+    assert run.companion.wait(timeout=wall_s(10)) == -signal.SIGKILL
     return t_kill
 
 
@@ -188,7 +189,7 @@ def check_jsonl_whole(path: Path, t_kill: float) -> list[dict[str, Any]]:
 
 def test_sigkill_in_search_leaves_whole_logs(run_factory: Any) -> None:
     run = run_factory([])
-    search = wait_for_state(run, "SEARCH", timeout_s=60.0)
+    search = wait_for_state(run, "SEARCH", timeout_s=wall_s(60.0))
     time.sleep(3.0)  # some search: measurements, estimates, replans
     t_kill = kill(run)
     assert run.mock.poll() is None  # the autopilot side kept going; only the companion died
@@ -216,8 +217,8 @@ OUTAGE_START_S = 20.0  # mock time; SEARCH begins about 10 s after the mock star
 
 def test_sigkill_during_link_loss_keeps_frames_up_to_the_outage(run_factory: Any) -> None:
     run = run_factory(["--outage", f"{OUTAGE_START_S}:600"])
-    search = wait_for_state(run, "SEARCH", timeout_s=OUTAGE_START_S + 10.0)
-    lost = wait_for_state(run, "LINK_LOST", timeout_s=OUTAGE_START_S + 20.0)
+    search = wait_for_state(run, "SEARCH", timeout_s=wall_s(OUTAGE_START_S + 10.0))
+    lost = wait_for_state(run, "LINK_LOST", timeout_s=wall_s(OUTAGE_START_S + 20.0))
     time.sleep(2.0)
     t_kill = kill(run)
 

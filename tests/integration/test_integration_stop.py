@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 from integration_support import AUTOPILOT_COMPONENT, COMPANION_COMPONENT
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from timescale import wall_s
 
 from companion.app.recorder import tlog_frames
 
@@ -68,14 +69,14 @@ def test_a_stop_signal_leaves_the_vehicle_holding_and_writes_the_report(
         # a session of its own, as a terminal job: Ctrl-C goes to the whole process group
         proc = subprocess.Popen(cmd, stdout=so, stderr=se, env=env, start_new_session=True)
         try:
-            _wait_search(proc, out, timeout_s=60.0)
+            _wait_search(proc, out, timeout_s=wall_s(60.0))
             time.sleep(SEARCH_FOR_S)
             t_signal = time.time()
             if sig is signal.SIGINT:
                 os.killpg(proc.pid, sig)  # what the terminal does
             else:
                 proc.send_signal(sig)  # what systemd's stop does (the mock is in its own session)
-            code = proc.wait(timeout=30.0)
+            code = proc.wait(timeout=wall_s(30.0))
         finally:
             if proc.poll() is None:
                 proc.kill()
@@ -125,13 +126,13 @@ def test_the_mock_does_not_outlive_a_killed_companion(tmp_path: Path) -> None:
     cmd = [sys.executable, "-m", "companion.cli.main", "demo", "--target=-25,15", "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
-        _wait_search(proc, out, timeout_s=60.0)
+        _wait_search(proc, out, timeout_s=wall_s(60.0))
         children = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True,
                                   check=False).stdout.split()
         assert children, "no mock child found"
         proc.kill()
-        proc.wait(timeout=10)
-        deadline = time.monotonic() + 10.0
+        proc.wait(timeout=wall_s(10))
+        deadline = time.monotonic() + wall_s(10.0)
         while time.monotonic() < deadline and any(_running(pid) for pid in children):
             time.sleep(0.1)
         alive = [pid for pid in children if _running(pid)]

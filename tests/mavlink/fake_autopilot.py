@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any, cast
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from timescale import wall_s
 
 from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.link import Link
@@ -182,7 +183,7 @@ class FakeAutopilot(asyncio.DatagramProtocol):
         self._send_param(name)
 
 
-T = 0.05  # the one time unit of these tests
+T = wall_s(0.05)  # the one time unit of these tests (tests/timescale.py scales it)
 WAIT_S = 100 * T  # generous bound on anything that should happen "soon"
 
 

@@ -8,6 +8,8 @@ import functools
 from collections.abc import Callable, Coroutine
 from typing import Any
 
+from timescale import wall_s
+
 from companion.config import Config
 from companion.planning import PlanRequest, PlanResult
 
@@ -25,10 +27,10 @@ class NoPlanner:
 
 
 def in_loop(test: Callable[..., Coroutine[Any, Any, None]]) -> Callable[..., None]:
-    """``@in_loop async def test_...``: run in a fresh event loop, 30 s at most."""
+    """``@in_loop async def test_...``: run in a fresh event loop, ``wall_s(30)`` at most."""
 
     @functools.wraps(test)
     def run(*args: Any, **kwargs: Any) -> None:
-        asyncio.run(asyncio.wait_for(test(*args, **kwargs), timeout=30))
+        asyncio.run(asyncio.wait_for(test(*args, **kwargs), timeout=wall_s(30)))
 
     return run

@@ -9,6 +9,7 @@ from typing import Any
 import pytest
 from fake_autopilot import WAIT_S, FakeAutopilot, FakeParam, T, connected
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from timescale import wall_s
 
 from companion.errors import CommandRejected, VehicleError
 from companion.mavlink.autopilot import (
@@ -60,7 +61,7 @@ def test_flavour_from_heartbeat_and_override() -> None:
 
 
 def run(body: Callable[[], Awaitable[None]]) -> None:
-    asyncio.run(asyncio.wait_for(body(), timeout=30))
+    asyncio.run(asyncio.wait_for(body(), timeout=wall_s(30)))
 
 
 def commands(fake: FakeAutopilot) -> list[tuple[int, tuple[float, ...]]]:

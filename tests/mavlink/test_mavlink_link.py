@@ -14,6 +14,7 @@ from typing import Any
 import pytest
 from fake_autopilot import WAIT_S, FakeAutopilot, FakeParam, T, connected
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from timescale import wall_s
 
 from companion.errors import CommandRejected, CommandTimeout, LinkLost
 from companion.mavlink.endpoint import Endpoint
@@ -22,7 +23,7 @@ from companion.mavlink.link import Link, LinkState, LinkStatus
 
 
 def run(body: Callable[[], Awaitable[None]]) -> None:
-    asyncio.run(asyncio.wait_for(body(), timeout=30))
+    asyncio.run(asyncio.wait_for(body(), timeout=wall_s(30)))
 
 
 def test_command_accepted() -> None:

@@ -6,11 +6,12 @@ import asyncio
 import contextlib
 
 import pytest
+from timescale import wall_s
 
 from companion.errors import InputError
 from companion.mavlink.transport import TransportSpec, open_transport, parse_url
 
-TIMEOUT_S = 5.0
+TIMEOUT_S = wall_s(5.0)
 
 
 @pytest.mark.parametrize(

@@ -14,12 +14,13 @@ from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from timescale import wall_s
 
 from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.events import BeaconInputSpec, BeaconMeasurement, StatusText
 from companion.mavlink.link import Link
 
-TIMEOUT_S = 5.0
+TIMEOUT_S = wall_s(5.0)
 
 
 def _udp_socket() -> socket.socket:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from timescale import wall_s
 
 from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.link import Link, LinkState
@@ -26,7 +27,7 @@ from companion.mavlink.transport import open_transport
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs pseudo-terminals")
 
-TIMEOUT_S = 5.0
+TIMEOUT_S = wall_s(5.0)
 
 
 class FakeDevice:

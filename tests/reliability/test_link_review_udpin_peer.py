@@ -12,12 +12,13 @@ import socket
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from timescale import wall_s
 
 from companion.mavlink.endpoint import Endpoint
 from companion.mavlink.events import BeaconMeasurement, Heartbeat, Setpoint
 from companion.mavlink.link import Link, Subscription
 
-TIMEOUT_S = 5.0
+TIMEOUT_S = wall_s(5.0)
 SETPOINT = "SET_POSITION_TARGET_LOCAL_NED"
 
 

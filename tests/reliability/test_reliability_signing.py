@@ -21,6 +21,7 @@ from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from timescale import mock_speedup, wall_s
 
 from companion.errors import ConfigError, LinkLost
 from companion.mavlink.endpoint import Endpoint
@@ -171,7 +172,7 @@ def test_bad_signature_does_not_swallow_the_next_frame() -> None:
 
 
 def wait_until(cond: Callable[[], bool], timeout_s: float = 20.0) -> bool:
-    deadline = time.monotonic() + timeout_s
+    deadline = time.monotonic() + wall_s(timeout_s)
     while not cond():
         if time.monotonic() > deadline:
             return False
@@ -207,7 +208,7 @@ class Client:
 
 
 def test_spoofing_clients_cannot_move_the_mock_a_signed_one_can() -> None:
-    cfg = MockConfig(flavour=Flavour.PX4, ekf_delay_s=0.2, beacon=None, speedup=4.0,
+    cfg = MockConfig(flavour=Flavour.PX4, ekf_delay_s=0.2, beacon=None, speedup=mock_speedup(4.0),
                      signing=SigningConfig(key=KEY, require=True))
     with MockSitlThread(cfg, "udpin:127.0.0.1:0") as sitl:
         port = sitl.local_address[1]
@@ -247,7 +248,7 @@ def test_mock_cli_signing_flags_and_stats_json(tmp_path: Path) -> None:
     stats = tmp_path / "stats.json"
     cmd = [sys.executable, "-m", "sitl_mock.cli", "--connect", "udpin:127.0.0.1:0", "--beacon", "none",
            "--signing-key-file", str(key_file), "--require-signing", "--stats-json", str(stats),
-           "--speedup", "4", "--log-level", "error"]
+           "--speedup", str(mock_speedup(4.0)), "--log-level", "error"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None
@@ -259,9 +260,9 @@ def test_mock_cli_signing_flags_and_stats_json(tmp_path: Path) -> None:
                 s.attack()
         for s in spoofers:
             s.close()
-        time.sleep(0.3)  # let the datagrams arrive before asking it to stop
+        time.sleep(wall_s(0.3))  # let the datagrams arrive before asking it to stop
         proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=10)
+        proc.wait(timeout=wall_s(10))
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -270,7 +271,8 @@ def test_mock_cli_signing_flags_and_stats_json(tmp_path: Path) -> None:
     assert d["unsigned_rejected"] == 30 and d["bad_signature_rejected"] == 30
     assert d["commands_received"] == 0 and d["setpoints_received"] == 0
     bad = subprocess.run([sys.executable, "-m", "sitl_mock.cli", "--connect", "udpin:127.0.0.1:0",
-                          "--require-signing"], check=False, capture_output=True, text=True, timeout=30)
+                          "--require-signing"], check=False, capture_output=True, text=True,
+                         timeout=wall_s(30))
     assert bad.returncode == 2 and "--require-signing needs --signing-key-file" in bad.stderr
 
 
@@ -296,9 +298,9 @@ def test_companion_link_comes_up_only_for_a_correctly_signed_autopilot(
         async with Link(ep, f"udpin:127.0.0.1:{port}", link_timeout_s=1.0) as link, \
                 MockSitl(cfg, f"udpout:127.0.0.1:{port}") as sitl:
             try:
-                await link.wait_link_up(3.0)
+                await link.wait_link_up(wall_s(3.0))
                 up = True
-                async with asyncio.timeout(5.0):  # our next 1 Hz heartbeat reaches the mock
+                async with asyncio.timeout(wall_s(5.0)):  # our next 1 Hz heartbeat reaches the mock
                     while sitl.stats().companion_heartbeats == 0:  # noqa: ASYNC110
                         await asyncio.sleep(0.02)
             except LinkLost:

@@ -10,6 +10,7 @@ from typing import Any
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from timescale import wall_s
 
 from sitl_mock import MockConfig, MockSitlThread, Simulation
 
@@ -36,7 +37,7 @@ def mavutil_over_tcp(config: MockConfig, *, source_system: int = 255, source_com
                                           source_system=source_system, source_component=source_component,
                                           dialect="ardupilotmega")
         try:
-            assert conn.wait_heartbeat(timeout=5) is not None
+            assert conn.wait_heartbeat(timeout=wall_s(5)) is not None
             sitl.wait_sim_time(ready_sim_s)
             yield sitl, conn
         finally:

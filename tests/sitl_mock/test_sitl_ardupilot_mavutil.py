@@ -10,12 +10,13 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 from sitl_support import POS_VEL
+from timescale import mock_speedup, wall_s
 
 from sitl_mock import Flavour, MockConfig, MockSitlThread
 
 pytestmark = pytest.mark.timeout(90)
 
-SPEEDUP = 5.0
+SPEEDUP = mock_speedup(5.0)
 M = mavutil.mavlink
 
 
@@ -36,13 +37,13 @@ def command(conn: Any, cmd: int, *params: float) -> int:
     p = list(params) + [0.0] * (7 - len(params))
     conn.mav.command_long_send(1, 1, cmd, 0, *p)
     ack = conn.recv_match(type="COMMAND_ACK", condition=f"COMMAND_ACK.command=={cmd}",
-                          blocking=True, timeout=5)
+                          blocking=True, timeout=wall_s(5))
     assert ack is not None, f"no COMMAND_ACK for {cmd}"
     return int(ack.result)
 
 
 def wait_for(conn: Any, mtype: str, pred: Any, timeout_s: float) -> Any:
-    deadline = time.monotonic() + timeout_s
+    deadline = time.monotonic() + wall_s(timeout_s)
     while time.monotonic() < deadline:
         m = conn.recv_match(type=mtype, blocking=True, timeout=0.5)
         if m is not None and pred(m):
@@ -53,10 +54,10 @@ def wait_for(conn: Any, mtype: str, pred: Any, timeout_s: float) -> Any:
 def test_guided_takeoff_move_north_then_hold_when_stream_stops(
         ap_link: tuple[MockSitlThread, Any]) -> None:
     sitl, conn = ap_link
-    hb = conn.wait_heartbeat(timeout=5)
+    hb = conn.wait_heartbeat(timeout=wall_s(5))
     assert hb is not None and hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
     # Nothing but HEARTBEAT/STATUSTEXT until asked
-    assert conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.5) is None
+    assert conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=wall_s(0.5)) is None
     conn.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_ALL, 10, 1)
     good = M.EKF_POS_HORIZ_ABS | M.EKF_PRED_POS_HORIZ_ABS
     wait_for(conn, "EKF_STATUS_REPORT", lambda m: m.flags & good == good, 10.0)
@@ -110,8 +111,8 @@ def test_arming_refused_until_prearm_checks_and_ekf_ready(
     """ArduPilot: MAV_RESULT_FAILED with the failing pre-arm check (AHRS until --ready-after,
     2 s, then the position until --ekf-delay, 3 s); SYS_STATUS's pre-arm bit follows."""
     sitl, conn = ap_link
-    assert conn.wait_heartbeat(timeout=5) is not None
-    if sitl.sitl.sim_time_s < 1.8:
+    assert conn.wait_heartbeat(timeout=wall_s(5)) is not None
+    if sitl.sitl.sim_time_s < 2.5:
         assert command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
         assert conn.messages["STATUSTEXT"].text == "PreArm: AHRS: Not healthy"  # before the ACK
     sitl.wait_sim_time(2.2)

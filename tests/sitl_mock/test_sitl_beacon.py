@@ -10,6 +10,7 @@ import pytest
 from pymavlink import mavutil
 from scipy import stats as sps
 from sitl_support import Harness, M, free_port
+from timescale import mock_speedup, wall_s
 
 from sitl_mock import BeaconConfig, BeaconKind, Flavour, MockConfig, MockSitlThread, Simulation, Window
 from sitl_mock.beacon import rss_dbm
@@ -17,7 +18,7 @@ from sitl_mock.beacon import rss_dbm
 
 def test_plain_pymavlink_client_receives_range_with_configured_noise() -> None:
     sigma, target = 0.5, (30.0, 40.0)  # vehicle on the ground at the origin: true range 50 m
-    config = MockConfig(flavour=Flavour.PX4, speedup=25.0, seed=7, target_ned_m=target,
+    config = MockConfig(flavour=Flavour.PX4, speedup=mock_speedup(25.0), seed=7, target_ned_m=target,
                         beacon=BeaconConfig(kind=BeaconKind.RANGE, sigma=sigma))
     port = free_port()
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega")
@@ -25,9 +26,9 @@ def test_plain_pymavlink_client_receives_range_with_configured_noise() -> None:
     stamps: list[int] = []
     try:
         with MockSitlThread(config, f"udpout:127.0.0.1:{port}"):
-            deadline = time.monotonic() + 30.0
+            deadline = time.monotonic() + wall_s(30.0)
             while len(values) < 300 and time.monotonic() < deadline:
-                m = conn.recv_match(type="NAMED_VALUE_FLOAT", blocking=True, timeout=1.0)
+                m = conn.recv_match(type="NAMED_VALUE_FLOAT", blocking=True, timeout=wall_s(1.0))
                 if m is None:
                     continue
                 assert (m.get_srcSystem(), m.get_srcComponent()) == (1, 158)

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 from sitl_support import POS_VEL
+from timescale import mock_speedup, wall_s
 
 from sitl_mock import Flavour, MockConfig, Simulation
 from sitl_mock.cli import build_parser, config_from_args
@@ -27,7 +28,7 @@ CMD = [sys.executable, "-m", "sitl_mock.cli"]
 def mock_proc(tmp_path: Path) -> Iterator[tuple[subprocess.Popen[str], int, Path]]:
     stats = tmp_path / "stats.json"
     proc = subprocess.Popen(
-        [*CMD, "--flavour", "ardupilot", "--connect", "tcpin:127.0.0.1:0", "--speedup", "5",
+        [*CMD, "--flavor", "ardupilot", "--connect", "tcpin:127.0.0.1:0", "--speedup", str(mock_speedup(5.0)),
          "--ekf-delay", "1", "--target", "12.5,-7", "--stats-json", str(stats)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -39,7 +40,7 @@ def mock_proc(tmp_path: Path) -> Iterator[tuple[subprocess.Popen[str], int, Path
     finally:
         if proc.poll() is None:
             proc.kill()
-        proc.wait(10)
+        proc.wait(wall_s(10))
         for stream in (proc.stdout, proc.stderr):
             if stream is not None:
                 stream.close()
@@ -51,22 +52,22 @@ def test_cli_serves_pymavlink_and_writes_stats_on_sigterm(
     conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=1,
                                       source_component=191)
     try:
-        assert conn.wait_heartbeat(timeout=5) is not None
+        assert conn.wait_heartbeat(timeout=wall_s(5)) is not None
         for k in range(30):
             conn.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID,
                                     0, 0, M.MAV_STATE_ACTIVE)
             conn.mav.set_position_target_local_ned_send(
                 0, 1, 1, M.MAV_FRAME_LOCAL_NED, POS_VEL, 1.0 * k, -3.0, -10.0, 1.5, 0.0, 0.0,
                 0.0, 0.0, 0.0, 0.0, 0.0)
-            time.sleep(0.02)
+            time.sleep(wall_s(0.02))
         conn.mav.set_position_target_local_ned_send(
             0, 1, 1, M.MAV_FRAME_LOCAL_NED, POS_VEL, float("nan"), 0.0, -10.0, 0.0, 0.0, 0.0,
             0.0, 0.0, 0.0, 0.0, 0.0)
-        time.sleep(0.3)
+        time.sleep(wall_s(0.3))
     finally:
         conn.close()
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(10) == 0
+    assert proc.wait(wall_s(10)) == 0
     data = json.loads(stats_path.read_text())
     assert data["format_version"] == 1 and data["flavor"] == "ardupilot"
     assert data["target_ned_m"] == [12.5, -7.0, 0.0]
@@ -76,15 +77,15 @@ def test_cli_serves_pymavlink_and_writes_stats_on_sigterm(
     assert data["max_commanded_horizontal_speed_m_s"] == pytest.approx(1.5)
     assert data["companion_heartbeats"] == 30
     gap = data["companion_heartbeat_gap"]
-    assert gap["count"] == 29 and 0.05 < gap["median_s"] < 0.5  # ~20 ms real x speedup 5
+    assert gap["count"] == 29 and 0.05 < gap["median_s"] < 0.5  # ~20 ms real x speedup 5, at any scale
     assert data["type_masks"] == {str(POS_VEL): 31}
 
 
 def test_cli_duration_exits_by_itself(tmp_path: Path) -> None:
     stats = tmp_path / "s.json"
-    out = subprocess.run([*CMD, "--connect", "udpin:127.0.0.1:0", "--speedup", "20",
+    out = subprocess.run([*CMD, "--connect", "udpin:127.0.0.1:0", "--speedup", str(mock_speedup(20.0)),
                           "--duration", "5", "--stats-json", str(stats), "--beacon", "rss"],
-                         check=False, capture_output=True, text=True, timeout=30)
+                         check=False, capture_output=True, text=True, timeout=wall_s(30))
     assert out.returncode == 0, out.stderr
     assert json.loads(stats.read_text())["sim_time_s"] >= 5.0
 
@@ -99,7 +100,7 @@ def test_cli_duration_exits_by_itself(tmp_path: Path) -> None:
 ])
 def test_cli_rejects_bad_arguments(args: list[str]) -> None:
     out = subprocess.run([*CMD, *args, "--duration", "0.1"], check=False, capture_output=True,
-                         text=True, timeout=30)
+                         text=True, timeout=wall_s(30))
     assert out.returncode == 2, (out.stdout, out.stderr)
 
 
@@ -118,7 +119,7 @@ def test_cli_rejects_a_param_value_it_cannot_hold(flavour: str, param: str, reas
     dropped in favour of the default."""
     out = subprocess.run([*CMD, "--flavor", flavour, "--connect", "udpin:127.0.0.1:0",  # the alias
                           "--param", param, "--duration", "0.1"],
-                         check=False, capture_output=True, text=True, timeout=30)
+                         check=False, capture_output=True, text=True, timeout=wall_s(30))
     assert out.returncode == 2, (out.stdout, out.stderr)
     name = param.split("=", maxsplit=1)[0]
     assert out.stderr.startswith(f"sitl-mock: --param {name}: "), out.stderr
@@ -129,7 +130,7 @@ def test_cli_rejects_a_param_value_it_cannot_hold(flavour: str, param: str, reas
 def test_cli_param_without_name_or_equals_is_a_usage_error(param: str) -> None:
     out = subprocess.run([*CMD, "--connect", "udpin:127.0.0.1:0", "--param", param,
                           "--duration", "0.1"], check=False, capture_output=True, text=True,
-                         timeout=30)
+                         timeout=wall_s(30))
     assert out.returncode == 2, (out.stdout, out.stderr)
     assert "--param must be NAME=VALUE" in out.stderr
 
@@ -183,11 +184,11 @@ def test_cli_negative_values_leave_other_arguments_alone() -> None:
 
 def test_cli_runs_with_negative_values(tmp_path: Path) -> None:
     stats = tmp_path / "s.json"
-    out = subprocess.run([*CMD, "--connect", "udpin:127.0.0.1:0", "--speedup", "20",
+    out = subprocess.run([*CMD, "--connect", "udpin:127.0.0.1:0", "--speedup", str(mock_speedup(20.0)),
                           "--duration", "1", "--stats-json", str(stats),
                           "--home", "-33.86,151.2,50", "--target", "-25,15", "--wind", "-2,0,0",
                           "--start", "-5,3"],
-                         check=False, capture_output=True, text=True, timeout=30)
+                         check=False, capture_output=True, text=True, timeout=wall_s(30))
     assert out.returncode == 0, out.stderr
     assert "target N=-25.00 E=15.00" in out.stdout
     assert json.loads(stats.read_text())["target_ned_m"] == [-25.0, 15.0, 0.0]

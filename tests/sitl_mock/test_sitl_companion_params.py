@@ -7,6 +7,7 @@ import asyncio
 
 import pytest
 from sitl_support import Harness, M, free_port
+from timescale import mock_speedup, wall_s
 
 from companion.mavlink.autopilot import ARDUPILOT_SAFETY, PX4_SAFETY, autopilot_for
 from companion.mavlink.endpoint import Endpoint
@@ -58,11 +59,11 @@ def test_companion_startup_requests_all_succeed(flavour: Flavour) -> None:
 
     async def main() -> tuple[list[str], tuple[str, ...], set[str]]:
         port = free_port()
-        cfg = MockConfig(flavour=flavour, beacon=None, ekf_delay_s=0.2, speedup=2.0)
-        async with Link(Endpoint(), f"udpin:127.0.0.1:{port}", link_timeout_s=2.0) as link, \
+        cfg = MockConfig(flavour=flavour, beacon=None, ekf_delay_s=0.2, speedup=mock_speedup(2.0))
+        async with Link(Endpoint(), f"udpin:127.0.0.1:{port}", link_timeout_s=wall_s(2.0)) as link, \
                 MockSitl(cfg, f"udpout:127.0.0.1:{port}"):
-            await link.wait_link_up(5.0)
-            ap = autopilot_for(link, command_timeout_s=1.0)
+            await link.wait_link_up(wall_s(5.0))
+            ap = autopilot_for(link, command_timeout_s=wall_s(1.0))
             failures = await ap.request_streams()
             report = await ap.read_safety_params()
             return failures, report.warnings, set(report.values)

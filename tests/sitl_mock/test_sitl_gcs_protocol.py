@@ -8,6 +8,7 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 from sitl_support import mavutil_over_tcp
+from timescale import mock_speedup, wall_s
 
 from sitl_mock import Flavour, MockConfig
 
@@ -16,8 +17,9 @@ M = mavutil.mavlink
 FENCE, RALLY = M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY
 
 
-def _link(flavour: Flavour) -> Iterator[Any]:
-    with mavutil_over_tcp(MockConfig(flavour=flavour, speedup=5.0, ekf_delay_s=0.5)) as (_, conn):
+def _link(flavor: Flavour) -> Iterator[Any]:
+    config = MockConfig(flavour=flavor, speedup=mock_speedup(5.0), ekf_delay_s=0.5)
+    with mavutil_over_tcp(config) as (_, conn):
         yield conn
 
 
@@ -32,7 +34,7 @@ def px4() -> Iterator[Any]:
 
 
 def _reply(conn: Any, mtype: str) -> Any:
-    m = conn.recv_match(type=mtype, blocking=True, timeout=3)
+    m = conn.recv_match(type=mtype, blocking=True, timeout=wall_s(3))
     assert m is not None, f"no {mtype}"
     assert (m.target_system, m.target_component) == (255, 190)
     return m
@@ -97,9 +99,9 @@ def test_timesync_request_is_answered_with_sim_time(flavour_fixture: str,
                                                     request: pytest.FixtureRequest) -> None:
     conn = request.getfixturevalue(flavour_fixture)
     conn.mav.timesync_send(0, 123456789)
-    reply = conn.recv_match(type="TIMESYNC", blocking=True, timeout=3)
+    reply = conn.recv_match(type="TIMESYNC", blocking=True, timeout=wall_s(3))
     assert reply is not None, "no TIMESYNC reply"
     assert reply.ts1 == 123456789
     assert 1.0e9 <= reply.tc1 <= 30e9  # sim ns since boot: >= 1 s (the fixture waited), sane
     conn.mav.timesync_send(5, 6)  # a reply from the client: no answer
-    assert conn.recv_match(type="TIMESYNC", blocking=True, timeout=0.5) is None
+    assert conn.recv_match(type="TIMESYNC", blocking=True, timeout=wall_s(0.5)) is None

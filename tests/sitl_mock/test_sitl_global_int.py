@@ -7,6 +7,7 @@ import time
 
 import pytest
 from sitl_support import POS_ONLY, Harness, M, mavutil_over_tcp
+from timescale import mock_speedup, wall_s
 
 from sitl_mock import Flavour, MockConfig
 from sitl_mock.geo import ned_to_geodetic
@@ -22,11 +23,11 @@ def _latlon(n: float, e: float) -> tuple[int, int]:
 
 
 def test_ardupilot_guided_flies_to_a_relative_alt_global_target_over_tcp() -> None:
-    config = MockConfig(flavour=Flavour.ARDUPILOT, speedup=10.0, ekf_delay_s=0.5, beacon=None)
+    config = MockConfig(flavour=Flavour.ARDUPILOT, speedup=mock_speedup(10.0), ekf_delay_s=0.5, beacon=None)
     with mavutil_over_tcp(config, source_system=1, source_component=191) as (sitl, conn):
         def command(cmd: int, *p: float) -> int:
             conn.mav.command_long_send(1, 1, cmd, 0, *(list(p) + [0.0] * (7 - len(p))))
-            ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5,
+            ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=wall_s(5),
                                   condition=f"COMMAND_ACK.command=={cmd}")
             assert ack is not None
             return int(ack.result)
@@ -35,11 +36,11 @@ def test_ardupilot_guided_flies_to_a_relative_alt_global_target_over_tcp() -> No
         assert command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
         assert command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == 0
         ap = sitl.sitl.autopilot
-        deadline = time.monotonic() + 20
+        deadline = time.monotonic() + wall_s(20)
         while ap.state.pos_ned_m[2] > -9.7 and time.monotonic() < deadline:
             time.sleep(0.05)
         lat, lon = _latlon(20.0, 10.0)
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + wall_s(30)
         while time.monotonic() < deadline:
             conn.mav.set_position_target_global_int_send(
                 0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POS_ONLY, lat, lon, 12.0,

@@ -19,6 +19,7 @@ from typing import Any, TypeVar
 
 import pytest
 from sitl_support import free_port
+from timescale import mock_speedup, wall_s
 
 from sitl_mock import Flavour, MockConfig, MockSitl
 
@@ -36,13 +37,13 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa:
 
 pytestmark = [pytest.mark.mavsdk, pytest.mark.timeout(120)]
 
-SPEEDUP = 3.0
+SPEEDUP = mock_speedup(3.0)  # BEACON_TEST_TIME_SCALE up to about 8: MAVSDK's own 3 s link timeout
 T = TypeVar("T")
 
 
 async def first(gen: AsyncIterator[T], pred: Callable[[T], bool], timeout_s: float) -> T:
     """The first item of a MAVSDK subscription that satisfies pred."""
-    async with asyncio.timeout(timeout_s):
+    async with asyncio.timeout(wall_s(timeout_s)):
         async for item in gen:
             if pred(item):
                 return item
@@ -57,7 +58,7 @@ async def _fly() -> None:
             mavsdk_asyncio.ComponentType.GROUND_STATION)
         async with mavsdk_asyncio.Mavsdk(conf) as mav:
             await mav.add_any_connection(f"udpin://127.0.0.1:{port}")
-            system = await mav.first_autopilot(timeout_s=10.0)
+            system = await mav.first_autopilot(timeout_s=wall_s(10.0))
             assert system is not None, "MAVSDK did not discover the mock autopilot"
             tel, act = TelemetryAsync(system), ActionAsync(system)
             off, par = OffboardAsync(system), ParamAsync(system)
@@ -251,7 +252,7 @@ async def _download_mission(flavour: Flavour) -> list[Any]:
             mavsdk_asyncio.ComponentType.GROUND_STATION)
         async with mavsdk_asyncio.Mavsdk(conf) as mav:
             await mav.add_any_connection(f"udpin://127.0.0.1:{port}")
-            system = await mav.first_autopilot(timeout_s=10.0)
+            system = await mav.first_autopilot(timeout_s=wall_s(10.0))
             assert system is not None
             return list(await asyncio.wait_for(MissionRawAsync(system).download_mission(),
                                                20.0))

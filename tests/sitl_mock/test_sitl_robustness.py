@@ -10,6 +10,7 @@ from typing import Any
 
 import pytest
 from sitl_support import Harness, M, free_port
+from timescale import mock_speedup, wall_s
 
 from sitl_mock import FaultConfig, Flavour, MockConfig, MockSitl, MockSitlThread
 
@@ -22,11 +23,11 @@ def _tx() -> Any:
 
 
 def _collect(recv: Any, secs: float) -> tuple[list[Any], bool]:
-    """Messages received for secs real seconds, and whether the peer hung up."""
+    """Messages received for ``wall_s(secs)`` real seconds, and whether the peer hung up."""
     rx = M.MAVLink(None)
     rx.robust_parsing = True
     out: list[Any] = []
-    deadline = time.monotonic() + secs
+    deadline = time.monotonic() + wall_s(secs)
     while time.monotonic() < deadline:
         try:
             data = recv()
@@ -51,7 +52,8 @@ def _bad_then_good(tx: Any) -> bytes:
 
 @pytest.mark.parametrize("latency_s", [0.0, 0.02])  # with latency the sim task handles it
 def test_nan_param_over_tcp_is_denied_and_the_link_and_sim_live_on(latency_s: float) -> None:
-    config = MockConfig(flavour=Flavour.PX4, speedup=2.0, faults=FaultConfig(latency_s=latency_s))
+    config = MockConfig(flavour=Flavour.PX4, speedup=mock_speedup(2.0),
+                        faults=FaultConfig(latency_s=latency_s))
     with MockSitlThread(config, "tcpin:127.0.0.1:0") as sitl, socket.create_connection(
             ("127.0.0.1", sitl.local_address[1])) as s:
         s.settimeout(0.1)
@@ -70,7 +72,7 @@ def test_nan_param_over_tcp_is_denied_and_the_link_and_sim_live_on(latency_s: fl
 
 def test_nan_param_in_one_udp_datagram_does_not_lose_the_next_message() -> None:
     port = free_port()
-    with MockSitlThread(MockConfig(flavour=Flavour.ARDUPILOT, speedup=2.0),
+    with MockSitlThread(MockConfig(flavour=Flavour.ARDUPILOT, speedup=mock_speedup(2.0)),
                         f"udpin:127.0.0.1:{port}"), socket.socket(socket.AF_INET,
                                                                    socket.SOCK_DGRAM) as s:
         s.settimeout(0.1)
@@ -153,7 +155,7 @@ def test_a_raising_message_handler_does_not_stop_the_rest_of_the_datagram() -> N
 def test_a_failing_sim_step_does_not_end_the_simulation() -> None:
     async def go() -> None:
         port = free_port()
-        async with MockSitl(MockConfig(speedup=5.0), f"udpin:127.0.0.1:{port}") as sitl:
+        async with MockSitl(MockConfig(speedup=mock_speedup(5.0)), f"udpin:127.0.0.1:{port}") as sitl:
             real = sitl.sim.advance
             calls = {"n": 0}
 
@@ -164,9 +166,9 @@ def test_a_failing_sim_step_does_not_end_the_simulation() -> None:
                 real(now_s)
 
             sitl.sim.advance = flaky  # type: ignore[method-assign]
-            await asyncio.sleep(0.3)
+            await asyncio.sleep(wall_s(0.3))
             t0 = sitl.sim_time_s
-            await asyncio.sleep(0.3)
+            await asyncio.sleep(wall_s(0.3))
             assert calls["n"] > 3 and sitl.sim_time_s > t0 + 1.0
         # leaving the context (stop()) did not raise
 

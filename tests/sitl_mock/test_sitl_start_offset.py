@@ -9,6 +9,7 @@ from typing import Any
 import pymap3d
 import pytest
 from pymavlink import mavutil
+from timescale import mock_speedup, wall_s
 
 from sitl_mock import Flavour, MockConfig, MockSitlThread
 from sitl_mock.cli import build_parser, config_from_args
@@ -19,8 +20,8 @@ START = (80.0, 30.0)
 
 
 @contextlib.contextmanager
-def _link(flavour: Flavour) -> Iterator[tuple[MockSitlThread, Any]]:
-    config = MockConfig(flavour=flavour, speedup=5.0, ekf_delay_s=0.5, start_ned_m=START,
+def _link(flavor: Flavour) -> Iterator[tuple[MockSitlThread, Any]]:
+    config = MockConfig(flavour=flavor, speedup=mock_speedup(5.0), ekf_delay_s=0.5, start_ned_m=START,
                         target_ned_m=(90.0, 30.0))
     with MockSitlThread(config, "tcpin:127.0.0.1:0") as sitl:
         conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sitl.local_address[1]}",
@@ -33,7 +34,7 @@ def _link(flavour: Flavour) -> Iterator[tuple[MockSitlThread, Any]]:
 
 
 def _wait(conn: Any, mtype: str, timeout_s: float = 5.0) -> Any:
-    m = conn.recv_match(type=mtype, blocking=True, timeout=timeout_s)
+    m = conn.recv_match(type=mtype, blocking=True, timeout=wall_s(timeout_s))
     assert m is not None, f"no {mtype}"
     return m
 
