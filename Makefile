@@ -8,7 +8,7 @@ OUT ?= out/demo
 FLAVOUR ?= px4
 JOBS ?= 3
 
-.PHONY: demo test lint venv clean
+.PHONY: demo test test-fast lint venv clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,6 +23,9 @@ demo: $(BIN)/.installed
 
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q -n $(JOBS)
+
+test-fast: $(BIN)/.installed
+	$(BIN)/python -m pytest -q -n $(JOBS) -m "not slow"
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check companion sitl_mock tests benchmarks tools
