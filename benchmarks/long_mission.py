@@ -13,11 +13,22 @@ would.
 
 Two passes over the same seeded mission (identical results): a timing pass without tracemalloc
 (estimator update + estimate per measurement; density and NLP solve per replan), and a memory
-pass under tracemalloc (traced current and peak at each probe). Printed: median and p95 of the
+pass under tracemalloc (traced current and peak at each probe) in a fresh interpreter traced
+from its first allocation (:func:`traced_long_mission`). Printed: median and p95 of the
 estimator's time per update in a window of updates around n = 100, 1000 and 3600 and the ratio
 n = 3600 / n = 100 (bounded cost: about 1); the planner's solve time and the density's build
 time over the first and the last 20 replans; working set, prior and history sizes; tracemalloc
-peak and the process's peak RSS (``resource.getrusage``). ``--json OUT`` writes the same figures.
+peak and each pass's peak RSS (``resource.getrusage``). ``--json OUT`` writes the same figures.
+
+Why a fresh interpreter: tracemalloc counts what was allocated after it started, and a free of
+a block allocated before is not subtracted. The interpreter's own tables are allocated early
+and rebuilt later: the table of interned strings is rebuilt once insertions have used up its
+free slots, and every replan inserts and deletes some (``Function.stats()`` builds a dict whose
+keys ``PyDict_SetItemString`` interns; they die with the dict). Started late, in a process that
+has run other code, tracemalloc sees such a rebuild as one new block the size of the whole
+table, the old one not subtracted: in a test session, 3,844,800 bytes (a str-keyed dict of
+2**18 slots) between n = 1800 and n = 3600, with nothing retained. Traced from the start, a
+rebuild counts as the new table minus the old.
 """
 
 from __future__ import annotations
@@ -26,7 +37,9 @@ import argparse
 import gc
 import json
 import resource
+import subprocess
 import sys
+import tempfile
 import time
 import tracemalloc
 from collections.abc import Callable, Sequence
@@ -46,8 +59,9 @@ from companion.search.models import make_estimator_from_config, measurement_mode
 from companion.search.request import make_request
 from companion.search.tracking import TrackPoint, VehicleTrack
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
-PROBES = (100, 1000, 1800, 3600)
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_CONFIG = ROOT / "configs" / "default.yaml"
+PROBES = (100, 1000, 1800, 2400, 3000, 3600)
 """Measurement counts at which state sizes (and, under tracemalloc, memory) are read."""
 TRACK_RATE_HZ = 10.0
 TRACK_MAXLEN = 4000
@@ -168,8 +182,8 @@ def long_mission(
             next_replan = t + period
         n = k + 1
         if n in wanted:
-            if traced:  # what is retained, not garbage a later collection would free (CasADi's
-                gc.collect()  # wrappers form cycles; where a gen-2 pass falls moved this by MBs)
+            if traced:  # what is retained, not garbage a later collection would free
+                gc.collect()
             cur, peak = tracemalloc.get_traced_memory() if traced else (None, None)
             # least squares only (the EKF's state is fixed-size): None for the EKF
             ws, pc = getattr(estimator, "working_set_size", None), getattr(estimator, "prior_count", None)
@@ -186,9 +200,48 @@ def long_mission(
     )  # fmt: skip
 
 
-def _rss_peak_mb() -> float:
-    """Peak resident set size of this process (Linux: ru_maxrss in KiB)."""
-    kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+def traced_long_mission(
+    config_path: Path,
+    minutes: float,
+    target_ne_m: tuple[float, float],
+    seed: int,
+    *,
+    timeout_s: float | None = None,
+) -> LongRun:
+    """The memory pass of :func:`long_mission` (``long_config`` of ``config_path``) in a new
+    interpreter under ``python -X tracemalloc``: traced from its first allocation and free of
+    whatever this process ran before (see the module docstring). Raises
+    ``subprocess.CalledProcessError`` (with the child's stderr) or ``TimeoutExpired``."""
+    with tempfile.TemporaryDirectory(prefix="long_mission_") as tmp:
+        out = Path(tmp) / "traced.json"
+        cmd = [sys.executable, "-X", "tracemalloc", "-m", "benchmarks.long_mission",
+               "--config", str(config_path), "--minutes", repr(minutes),
+               f"--target={target_ne_m[0]!r},{target_ne_m[1]!r}", "--seed", str(seed),
+               "--traced-pass", str(out)]  # fmt: skip
+        subprocess.run(cmd, cwd=ROOT, check=True, timeout=timeout_s, stdout=subprocess.DEVNULL,
+                       stderr=subprocess.PIPE)  # fmt: skip
+        return _run_from_json(json.loads(out.read_text(encoding="utf-8")))
+
+
+def _run_to_json(run: LongRun) -> dict[str, Any]:
+    return {"update_s": run.update_s.tolist(), "replans": [asdict(r) for r in run.replans],
+            "probes": [asdict(p) for p in run.probes.values()], "final_ne_m": run.final_ne_m,
+            "final_sigma_m": run.final_sigma_m}  # fmt: skip
+
+
+def _run_from_json(d: dict[str, Any]) -> LongRun:
+    probes = [Probe(**p) for p in d["probes"]]
+    return LongRun(
+        update_s=np.asarray(d["update_s"], dtype=float), replans=[Replan(**r) for r in d["replans"]],
+        probes={p.n: p for p in probes},
+        final_ne_m=None if d["final_ne_m"] is None else (d["final_ne_m"][0], d["final_ne_m"][1]),
+        final_sigma_m=d["final_sigma_m"],
+    )  # fmt: skip
+
+
+def _rss_peak_mb(who: int = resource.RUSAGE_SELF) -> float:
+    """Peak resident set size of this process or its largest child (Linux: ru_maxrss in KiB)."""
+    kib = resource.getrusage(who).ru_maxrss
     return kib / 1024 if sys.platform != "darwin" else kib / 2**20
 
 
@@ -200,7 +253,7 @@ def _window(update_s: np.ndarray, n: int, half: int = 50) -> np.ndarray:
 
 
 def figures(
-    timed: LongRun, traced: LongRun, rss_after_timing_mb: float, rss_peak_mb: float, window_half: int = 50
+    timed: LongRun, traced: LongRun, rss_timing_mb: float, rss_memory_mb: float, window_half: int = 50
 ) -> dict[str, Any]:
     est: dict[str, Any] = {}
     for n in (100, 1000, 3600):
@@ -242,8 +295,8 @@ def figures(
     memory: dict[str, Any] = {
         "tracemalloc_peak_mb": max((p.traced_peak_bytes or 0) for p in tp.values()) / 2**20,
         "tracemalloc_current_mb": {str(n): (p.traced_bytes or 0) / 2**20 for n, p in sorted(tp.items())},
-        "rss_peak_after_timing_pass_mb": rss_after_timing_mb,
-        "rss_peak_mb": rss_peak_mb,
+        "rss_peak_timing_pass_mb": rss_timing_mb,
+        "rss_peak_memory_pass_mb": rss_memory_mb,
     }
     if 1800 in tp and 3600 in tp:
         memory["tracemalloc_growth_1800_3600_kb"] = (
@@ -296,8 +349,8 @@ def print_table(fig: dict[str, Any]) -> None:
     print(
         f"memory: tracemalloc peak {m['tracemalloc_peak_mb']:.2f} MB, growth n=1800..3600 "
         f"{m.get('tracemalloc_growth_1800_3600_kb', float('nan')):.0f} KiB; peak RSS "
-        f"{m['rss_peak_after_timing_pass_mb']:.0f} MB after the timing pass, "
-        f"{m['rss_peak_mb']:.0f} MB at the end"
+        f"{m['rss_peak_timing_pass_mb']:.0f} MB in the timing pass, "
+        f"{m['rss_peak_memory_pass_mb']:.0f} MB in the memory pass (traced)"
     )
 
 
@@ -308,20 +361,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--target", default="-25,15", help="true target N,E in metres")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--json", help="write the figures here")
+    ap.add_argument("--traced-pass", metavar="OUT", help=argparse.SUPPRESS)  # traced_long_mission's child
     args = ap.parse_args(argv)
     north, east = (float(v) for v in args.target.split(","))
     cfg = long_config(load_config(args.config), args.minutes)
-    planner = Planner(cfg)  # built once, shared by both passes
+    if args.traced_pass:
+        if not tracemalloc.is_tracing():
+            ap.error("--traced-pass needs python -X tracemalloc")
+        traced = long_mission(cfg, (north, east), args.seed, traced=True)
+        Path(args.traced_pass).write_text(json.dumps(_run_to_json(traced)), encoding="utf-8")
+        return 0
     t0 = time.perf_counter()
-    timed = long_mission(cfg, (north, east), args.seed, planner=planner)
+    timed = long_mission(cfg, (north, east), args.seed)
     wall = time.perf_counter() - t0
     rss_timing = _rss_peak_mb()
-    tracemalloc.start()
-    try:
-        traced = long_mission(cfg, (north, east), args.seed, planner=planner, traced=True)
-    finally:
-        tracemalloc.stop()
-    fig = figures(timed, traced, rss_timing, _rss_peak_mb())
+    traced = traced_long_mission(Path(args.config), args.minutes, (north, east), args.seed)
+    fig = figures(timed, traced, rss_timing, _rss_peak_mb(resource.RUSAGE_CHILDREN))
     fig["timing_pass_wall_s"] = wall
     fig["config"] = {"path": args.config, "minutes": args.minutes, "target": [north, east], "seed": args.seed}
     print_table(fig)

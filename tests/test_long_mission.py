@@ -3,7 +3,9 @@
 Issue #7 item 6. The closed loop of ``benchmarks/long_mission.py`` (the loop of
 :func:`companion.study.sim.simulate` without the termination test; 3600 range measurements at 2 Hz,
 a replan every 5 s, the vehicle track fed at 10 Hz like LOCAL_POSITION_NED) runs once under
-tracemalloc. No timing is asserted here; the benchmark prints those figures.
+tracemalloc, in a fresh interpreter traced from its first allocation: what earlier tests in the
+same pytest worker imported and allocated must not enter the figures (the benchmark's module
+docstring says how it did). No timing is asserted here; the benchmark prints those figures.
 
 Bounded: the estimator's working set (window + reservoir; older measurements are folded into
 the information prior, so nothing is lost), the vehicle track (a deque of the mission's size),
@@ -16,35 +18,36 @@ configuration keeps the last ``density.window`` = 600 estimates (5 minutes at 2 
 from __future__ import annotations
 
 import functools
-import tracemalloc
+import itertools
 
 import pytest
+from timescale import wall_s
 
-from benchmarks.long_mission import PROBES, TRACK_MAXLEN, LongRun, long_config, long_mission
+from benchmarks.long_mission import PROBES, TRACK_MAXLEN, LongRun, long_config, traced_long_mission
 from companion.cli.main import DEFAULT_CONFIG
 from companion.config import Config
 from companion.config.loader import load_config
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]  # scaled by tests/conftest.py
 
-GROWTH_BOUND_BYTES = 1 << 20
-"""tracemalloc growth allowed from n = 1800 to n = 3600: about four times what the history's
-1800 new estimates take (measured: 238-245 KiB in all). It catches a leak of more than about
-0.45 KiB per measurement (an array or a plan request kept per step, 2 KiB per replan); smaller
-ones show in the benchmark's traced-memory column."""
+MINUTES = 30.0
+GROWTH_WINDOWS = (1800, 2400, 3000, 3600)
+"""Three windows of 600 measurements (60 replans) once the track, the estimator's window and
+the density history are full."""
+GROWTH_BOUND_BYTES = 256 << 10
+"""tracemalloc growth allowed in the least-growing window: a leak of more than about 0.43 KiB a
+measurement (an array kept per step) or 4.3 KiB a replan grows every window past it (480 bytes
+kept a measurement: +305 to +316 KiB in each). Measured: -5 to +8 KiB a window. A one-off step,
+such as an interpreter table doubling, shows in one window only."""
 
 
 @functools.cache
 def config() -> Config:
-    return long_config(load_config(DEFAULT_CONFIG), 30.0)
+    return long_config(load_config(DEFAULT_CONFIG), MINUTES)
 
 
 def run() -> LongRun:
-    tracemalloc.start()
-    try:
-        return long_mission(config(), (-25.0, 15.0), 1, traced=True)
-    finally:
-        tracemalloc.stop()
+    return traced_long_mission(DEFAULT_CONFIG, MINUTES, (-25.0, 15.0), 1, timeout_s=wall_s(540.0))
 
 
 def test_a_30_minute_mission_stays_bounded() -> None:
@@ -94,7 +97,11 @@ def check_density_history(r: LongRun) -> None:
 
 
 def check_traced_memory_growth(r: LongRun) -> None:
-    p = r.probes
-    a, b = p[1800].traced_bytes, p[3600].traced_bytes
-    assert a is not None and b is not None and a > 0
-    assert b - a < GROWTH_BOUND_BYTES, f"grew {(b - a) / 1024:.0f} KiB from n=1800 to n=3600"
+    traced: list[tuple[int, int]] = []
+    for n in GROWTH_WINDOWS:
+        b = r.probes[n].traced_bytes
+        assert b is not None and b > 0
+        traced.append((n, b))
+    growth = {f"n={n0}..{n1}": b1 - b0 for (n0, b0), (n1, b1) in itertools.pairwise(traced)}
+    shown = ", ".join(f"{k}: {v / 1024:+.0f} KiB" for k, v in growth.items())
+    assert min(growth.values()) < GROWTH_BOUND_BYTES, f"grew in every window: {shown}"
