@@ -29,9 +29,16 @@ OBSTACLES = [{"north_m": 12.0, "east_m": 8.0, "radius_m": 3.0},
 TOL = 1e-6
 
 
+UNBOUNDED_S = 600.0
+"""planner.solver.max_wall_time_s in these tests: a solve slower than the configured limit counts
+as failed ("late"), which is the planner's rule under real time, not what these tests check (the
+late rule has its own test); a loaded machine must not fail them."""
+
+
 def _cfg(**overrides: object) -> Config:
     cfg = load_config(REPO / "configs" / "paper.yaml")
     cfg = replace_path(cfg, "area.obstacles", OBSTACLES)
+    cfg = replace_path(cfg, "planner.solver.max_wall_time_s", UNBOUNDED_S)
     for k, v in overrides.items():
         cfg = replace_path(cfg, k.replace("__", "."), v)
     return cfg
@@ -296,3 +303,13 @@ def test_concurrent_plan_calls_are_served_one_at_a_time(planner: Planner) -> Non
         assert len(results[i]) == 3
         for cp in results[i]:
             np.testing.assert_allclose(cp, res.trajectory.control_points, rtol=1e-9, atol=1e-9)
+
+
+def test_a_solve_slower_than_the_wall_time_limit_is_a_failure_with_a_fallback() -> None:
+    """planner.solver.max_wall_time_s: a limit no solve can meet makes every solve "late"."""
+    cfg = _cfg(planner__solver__max_wall_time_s=1e-6)
+    slow = Planner(cfg)
+    res = slow.plan(random_request(np.random.default_rng(5), slow, cfg))
+    assert not res.ok and res.status.startswith("late"), res.status
+    assert res.fallback and np.all(np.isfinite(res.trajectory.positions(np.linspace(
+        res.trajectory.t0_s, res.trajectory.t0_s + res.trajectory.duration_s, 50))))

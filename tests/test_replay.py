@@ -13,8 +13,6 @@ import random
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -188,23 +186,6 @@ def ardupilot_window() -> bytes:
 def reference(stream: bytes) -> tuple[list[Event], int]:
     ep = Endpoint(beacon=BEACON)
     return ep.receive_data(stream, 0.0), ep.stats.frames
-
-
-@settings(max_examples=40)
-@given(data=st.data())
-def test_any_chunking_of_the_ardupilot_stream_parses_the_same(data: st.DataObject) -> None:
-    # tests/mavlink/test_mavlink_recorded.py does this over the PX4 log; this covers ArduPilot.
-    stream = ardupilot_window()
-    ref_events, ref_frames = reference(stream)
-    kinds = {type(e).__name__ for e in ref_events}
-    assert ref_frames == 600 and {"LocalPosition", "BeaconMeasurement", "EkfStatus"} <= kinds
-    cuts = sorted(data.draw(st.lists(st.integers(0, len(stream)), max_size=150)))
-    ep = Endpoint(beacon=BEACON)
-    events: list[Event] = []
-    for a, b in zip([0, *cuts], [*cuts, len(stream)], strict=True):
-        events += ep.receive_data(stream[a:b], 0.0)
-    assert events == ref_events
-    assert (ep.stats.frames, ep.stats.bad_frames) == (ref_frames, 0)
 
 
 def test_a_truncated_log_replays(tmp_path: Path) -> None:

@@ -20,7 +20,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def paper_cfg():  # type: ignore[no-untyped-def]
-    return load_config(REPO / "configs" / "paper.yaml")
+    # no wall-clock limit on a solve here: a late solve is a failure under real time only
+    return replace_path(load_config(REPO / "configs" / "paper.yaml"), "planner.solver.max_wall_time_s", 600.0)
 
 
 def test_issue_command_localizes_and_reports(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
