@@ -28,7 +28,9 @@ stalled the event loop long enough for PX4's offboard-loss failsafe (see
 the table; the traced/RSS growth from the middle to the end of the search (the least traced
 sample within a minute of each) and the least-squares slope over the second half; the setpoint
 stream's longest pause (tlog stamps). ``--snapshots 5,25 --nframes 3`` also takes tracemalloc
-snapshots at those search minutes and prints what grew between them, by line and traceback.
+snapshots at those search minutes and prints what grew between them, by line and traceback
+(diagnosis only: a snapshot is itself traced, a few hundred KiB, so the samples after one are
+higher by that, and deeper tracebacks slow the mission).
 
 Then the checks, each a PASS/FAIL line with its figures:
 
