@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/long_mavlink_mission.py [--minutes 30] [--seed 1] [--target N,E]
                                                         [--sample-s 30] [--out DIR] [--json OUT]
                                                         [--snapshots M1,M2 --nframes K]
+                                                        [--no-tracemalloc]
 
 Issue #13: "A 30-minute mission under the combined faults keeps memory bounded and loses no log
 line." The companion runs in this process (:func:`companion.cli.flight.run_demo_mission`, the
@@ -287,7 +288,8 @@ class Sampler(threading.Thread):
                      setpoints=tail.sent[SETPOINT_MSG_ID], frames_in=tail.frames_in,
                      frames_out=sum(tail.sent.values()))
         self.samples.append(smp)
-        if self._snapshot_due and s.search_s is not None and s.search_s >= 60.0 * self._snapshot_due[0]:
+        if (self._snapshot_due and tracemalloc.is_tracing() and s.search_s is not None
+                and s.search_s >= 60.0 * self._snapshot_due[0]):
             self._snapshot_due.pop(0)
             snap = tracemalloc.take_snapshot().filter_traces(_SNAPSHOT_FILTERS)
             self.snapshots.append((s.search_s / 60, snap))
@@ -572,9 +574,11 @@ def _import_plotting() -> None:
 def run_long_mission(minutes: float, out: Path, *, seed: int = 1, target: tuple[float, float] = TARGET,
                      sample_s: float = 30.0, echo: bool = True,
                      config: str | Path = DEFAULT_CONFIG,
-                     snapshot_minutes: tuple[float, ...] = (), nframes: int = 1) -> LongRun:
+                     snapshot_minutes: tuple[float, ...] = (), nframes: int = 1,
+                     trace: bool = True) -> LongRun:
     """One long mission under :data:`FAULTS`, sampled; tracemalloc is started here (``nframes``
-    deep) and stopped after. ``snapshot_minutes``: search minutes at which to take a snapshot."""
+    deep; not at all with ``trace`` False, for the RSS without its bookkeeping) and stopped
+    after. ``snapshot_minutes``: search minutes at which to take a snapshot."""
     cfg = replace_path(long_config(minutes, config), "measurement.sigma_m", SIGMA_M)
     sampler = Sampler(out, sample_s, cfg.link.system_id, cfg.link.component_id, echo=echo,
                       snapshot_minutes=snapshot_minutes)
@@ -587,7 +591,7 @@ def run_long_mission(minutes: float, out: Path, *, seed: int = 1, target: tuple[
     # 1.2 s, past PX4's COM_OF_LOSS_T, and the mock landed the vehicle (AUTO.LAND, OVERRIDDEN).
     gc.collect()
     gc.freeze()
-    started_here = not tracemalloc.is_tracing()
+    started_here = trace and not tracemalloc.is_tracing()
     if started_here:
         tracemalloc.start(nframes)
     t0 = time.monotonic()
@@ -650,6 +654,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--snapshots", default="", help="search minutes M1,M2,...: tracemalloc snapshots "
                                                     "there; prints what grew from the first to the last")
     ap.add_argument("--nframes", type=int, default=1, help="tracemalloc traceback depth")
+    ap.add_argument("--no-tracemalloc", action="store_true",
+                    help="RSS only (tracemalloc's own bookkeeping is in the RSS, not in the traced figure)")
     args = ap.parse_args(argv)
     north, east = (float(v) for v in args.target.split(","))
     out = Path(args.out)
@@ -657,7 +663,8 @@ def main(argv: list[str] | None = None) -> int:
           f"seed {args.seed}; output in {out}", flush=True)
     marks = tuple(float(v) for v in args.snapshots.split(",") if v.strip())
     run = run_long_mission(args.minutes, out, seed=args.seed, target=(north, east), sample_s=args.sample_s,
-                           config=args.config, snapshot_minutes=marks, nframes=args.nframes)
+                           config=args.config, snapshot_minutes=marks, nframes=args.nframes,
+                           trace=not args.no_tracemalloc)
     for line in summary_lines(run, args.minutes):
         print(line)
     if args.json:
