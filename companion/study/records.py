@@ -1,0 +1,141 @@
+"""The values a batch produces: one record per run, its timing, and their JSON forms.
+
+A :class:`RunRecord` is a row of ``runs.csv`` and holds only what the seed determines; the
+wall-clock figures of the same run are a :class:`RunTiming`, kept apart so that the CSV is
+byte-identical from one batch to the next. Both travel through the results file of a batch
+(``runs.jsonl``) as JSON, where a non-finite float is written as ``null`` (JSON has no NaN)
+and read back as NaN; every other float round-trips exactly (``repr``).
+"""
+
+from __future__ import annotations
+
+import math
+import typing
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from companion.maths.density import AxisDensity, Density2D
+from companion.study.figures import FigureRun
+
+
+@dataclass(frozen=True, slots=True)
+class RunRecord:
+    """The outcome of one run: a row of ``runs.csv``. Deterministic (no wall-clock values).
+
+    ``variant`` is the name of the study's row that flew the run (``fim``/``nofim`` in the
+    paper's study); the column keeps the paper's name so that ``runs.csv`` keeps its header.
+    """
+
+    scenario: str
+    variant: str
+    index: int
+    target_north_m: float
+    target_east_m: float
+    sigma_m: float
+    sim_seed: int
+    localized: bool
+    t_f_s: float
+    eloc_tf_m: float
+    eloc20_m: float
+    bound_s: float
+    estimate_north_m: float
+    estimate_east_m: float
+    estimate_sigma_m: float
+    replans: int
+    planner_failures: int
+    ipopt_iterations: int
+    error: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class RunTiming:
+    """Wall-clock figures of one run (kept apart: they differ from one batch to the next)."""
+
+    scenario: str
+    variant: str
+    index: int
+    wall_s: float
+    solve_times_s: tuple[float, ...]
+
+
+_RECORD_FLOATS = frozenset(k for k, t in typing.get_type_hints(RunRecord).items() if t is float)
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def _nan_if_none(x: float | None) -> float:
+    return math.nan if x is None else float(x)
+
+
+def record_to_json(r: RunRecord) -> dict[str, Any]:
+    return {k: (_finite_or_none(v) if k in _RECORD_FLOATS else v) for k, v in asdict(r).items()}
+
+
+def record_from_json(d: dict[str, Any]) -> RunRecord:
+    names = {f.name for f in fields(RunRecord)}
+    if set(d) != names:
+        raise ValueError(f"a run record has the keys {', '.join(sorted(names))}, got {', '.join(sorted(d))}")
+    values: dict[str, Any] = {k: (_nan_if_none(v) if k in _RECORD_FLOATS else v) for k, v in d.items()}
+    return RunRecord(**values)
+
+
+def timing_to_json(t: RunTiming) -> dict[str, Any]:
+    return {"wall_s": t.wall_s, "solve_times_s": list(t.solve_times_s)}
+
+
+def timing_from_json(rec: RunRecord, d: dict[str, Any]) -> RunTiming:
+    return RunTiming(rec.scenario, rec.variant, rec.index, float(d["wall_s"]),
+                     tuple(float(x) for x in d["solve_times_s"]))
+
+
+def _array_to_json(a: Any) -> Any:
+    """An array as nested lists, NaN as null."""
+    x = np.asarray(a, dtype=float)
+    if x.ndim == 0:
+        return _finite_or_none(float(x))
+    return [_array_to_json(v) for v in x]
+
+
+def _array_from_json(v: Any) -> np.ndarray:
+    return np.array(v, dtype=float)  # None -> NaN
+
+
+def _axis_to_json(d: AxisDensity) -> dict[str, Any]:
+    return {"lo_m": d.lo_m, "hi_m": d.hi_m, "cdf_cp": _array_to_json(d.cdf_cp),
+            "pdf_cp": _array_to_json(d.pdf_cp)}
+
+
+def _axis_from_json(d: dict[str, Any]) -> AxisDensity:
+    return AxisDensity(float(d["lo_m"]), float(d["hi_m"]), _array_from_json(d["cdf_cp"]),
+                       _array_from_json(d["pdf_cp"]))
+
+
+def figure_to_json(f: FigureRun) -> dict[str, Any]:
+    """The time series of a figure run (the figures are drawn from them, also after a resume)."""
+    dens = f.last_density
+    return {
+        "variant": f.variant, "target_ne_m": list(f.target_ne_m), "sigma_m": f.sigma_m,
+        "localized": f.localized, "t_f_s": f.t_f_s, "times_s": _array_to_json(f.times_s),
+        "path_ne_m": _array_to_json(f.path_ne_m), "estimates_ne_m": _array_to_json(f.estimates_ne_m),
+        "errors_m": _array_to_json(f.errors_m),
+        "last_density": None if dens is None else {
+            "north": _axis_to_json(dens.north), "east": _axis_to_json(dens.east),
+            "n_estimates": dens.n_estimates, "order": dens.order},
+        "last_replan_s": _finite_or_none(f.last_replan_s),
+    }
+
+
+def figure_from_json(d: dict[str, Any]) -> FigureRun:
+    dens = d["last_density"]
+    n, e = d["target_ne_m"]
+    return FigureRun(
+        d["variant"], (float(n), float(e)), float(d["sigma_m"]), bool(d["localized"]), float(d["t_f_s"]),
+        _array_from_json(d["times_s"]), _array_from_json(d["path_ne_m"]).reshape(-1, 2),
+        _array_from_json(d["estimates_ne_m"]).reshape(-1, 2), _array_from_json(d["errors_m"]),
+        None if dens is None else Density2D(_axis_from_json(dens["north"]), _axis_from_json(dens["east"]),
+                                            int(dens["n_estimates"]), int(dens["order"])),
+        _nan_if_none(d["last_replan_s"]))
