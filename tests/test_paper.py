@@ -1,7 +1,8 @@
 """``companion paper``: the lower bound, the seeding, the pool, the statistics, the files, the figures.
 
 The batch tests fly 2 runs per row with t_max cut to 25 s, once in-process (workers=1) and
-once on a 2-process pool, and require byte-identical results.
+once on a 2-process pool, and require byte-identical results. The spec's draws and refusals,
+the results file and the other executors are tested in tests/test_study_*.py.
 """
 
 from __future__ import annotations
@@ -9,7 +10,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import operator
 from pathlib import Path
 
 import pytest
@@ -19,7 +19,6 @@ import companion.cli.main as cli
 from companion.config import Config, as_dict, replace_path
 from companion.config.loader import load_config
 from companion.study import paper
-from companion.study.pool import run_tasks
 
 SHORT_T_MAX_S = 25.0
 RUNS = 2
@@ -75,48 +74,33 @@ def test_bound_uses_the_configured_start(base: Config) -> None:
     assert paper.bound_for(base, (-25.0, 15.0)) == pytest.approx(28.6547594742265)
 
 
-# ------------------------------------------------------------------------------ seeding
+# ------------------------------------------------------------------------------ the spec
 
 
-def test_run_specs_depend_on_seed_scenario_and_index_only(base: Config) -> None:
-    a10 = paper.run_specs(base, "A", 10, 1)
-    assert paper.run_specs(base, "A", 4, 1) == a10[:4]  # run i is the same whatever --runs
-    assert paper.run_specs(base, "A", 10, 1) == a10
-    assert paper.run_specs(base, "A", 10, 2) != a10
-    b10 = paper.run_specs(base, "B", 10, 1)
-    assert [s.sim_seed for s in b10] != [s.sim_seed for s in a10]
-    assert len({s.target_ne_m for s in a10}) == 10
+def test_paper_spec_scenarios(base: Config) -> None:
+    study = paper.paper_study(base, runs=10, seed=1, faithful=False)
+    runs = study.run_list()
+    a10 = [r for r in runs if r.scenario == "A" and r.row == "fim"]
+    b10 = [r for r in runs if r.scenario == "B" and r.row == "fim"]
+    assert len({r.target_ne_m for r in a10}) == 10
+    assert [r.sim_seed for r in a10] != [r.sim_seed for r in b10]
     ar = base.area
-    for s in a10:
-        assert s.sigma_m == paper.SCENARIO_A_SIGMA_M
-        assert ar.north_min_m <= s.target_ne_m[0] <= ar.north_max_m
-        assert ar.east_min_m <= s.target_ne_m[1] <= ar.east_max_m
-    for s in b10:
-        assert s.target_ne_m == (-25.0, 15.0)
-        assert paper.SIGMA_FLOOR_M <= s.sigma_m <= 1.0
-    assert len({s.sigma_m for s in b10}) == 10
+    for r in a10:
+        assert r.sigma_m == 0.1
+        assert ar.north_min_m <= r.target_ne_m[0] <= ar.north_max_m
+        assert ar.east_min_m <= r.target_ne_m[1] <= ar.east_max_m
+    for r in b10:
+        assert r.target_ne_m == (-25.0, 15.0)
+        assert r.sigma_m is not None and 0.01 <= r.sigma_m <= 1.0
+    assert len({r.sigma_m for r in b10}) == 10
 
 
-def test_scenario_b_sigma_is_floored(base: Config) -> None:
-    specs = paper.run_specs(base, "B", 1000, 1)
-    floored = [s for s in specs if s.sigma_m == paper.SIGMA_FLOOR_M]
-    assert floored, "expected some of 1000 U(0,1) draws below the 0.01 m floor"
-    assert min(s.sigma_m for s in specs) == paper.SIGMA_FLOOR_M
-    assert 0.45 < sum(s.sigma_m for s in specs) / len(specs) < 0.55  # U(0, 1)
-
-
-def test_run_specs_reject_bad_input(base: Config) -> None:
-    with pytest.raises(ValueError, match="scenario"):
-        paper.run_specs(base, "C", 1, 1)
-    with pytest.raises(ValueError, match="seed"):
-        paper.run_specs(base, "A", 1, -1)
-
-
-def test_variant_config(base: Config) -> None:
-    assert paper.variant_config(base, "fim", faithful=False).planner.fim is True
-    nofim = paper.variant_config(base, "nofim", faithful=True)
-    assert nofim.planner.fim is False
-    assert nofim.planner.faithful is True
+def test_paper_rows(base: Config) -> None:
+    study = paper.paper_study(base, runs=1, seed=1, faithful=True)
+    fim, nofim = study.row("fim").config, study.row("nofim").config
+    assert fim.planner.fim is True and nofim.planner.fim is False
+    assert fim.planner.faithful is True and nofim.planner.faithful is True
+    assert paper.paper_study(base, runs=1, seed=1, faithful=False).row("fim").config.planner.faithful is False
 
 
 # ------------------------------------------------------------------------------ statistics
@@ -149,29 +133,6 @@ def test_summarize_hand_computed() -> None:
 def test_summarize_needs_runs() -> None:
     with pytest.raises(ValueError):
         paper.summarize([])
-
-
-# ------------------------------------------------------------------------------ the pool
-
-
-@pytest.mark.parametrize("workers", [1, 2])
-def test_pool_returns_results_in_task_order(workers: int) -> None:
-    tasks = list(range(12))
-    seen: list[int] = []
-    out = run_tasks(tasks, operator.neg, workers=workers, start_order=lambda t: -t, on_result=seen.append)
-    assert out == [-t for t in tasks]  # task order, though the pool starts the last task first
-    assert sorted(seen) == sorted(out)
-
-
-@pytest.mark.parametrize("workers", [1, 2])
-def test_pool_propagates_a_task_error(workers: int) -> None:
-    with pytest.raises(ValueError, match="math domain error"):
-        run_tasks([4.0, -1.0, 9.0], math.sqrt, workers=workers)
-
-
-def test_pool_rejects_bad_workers() -> None:
-    with pytest.raises(ValueError, match="workers"):
-        run_tasks([1], operator.neg, workers=0)
 
 
 # ------------------------------------------------------------------------------ the batch
@@ -241,8 +202,8 @@ def test_figure_pair(outcomes: tuple[paper.PaperOutcome, paper.PaperOutcome],
     assert outcomes[1].figure_records == one.figure_records
     for rec in one.figure_records:
         fr = one.figure_runs[rec.variant]
-        assert (rec.target_north_m, rec.target_east_m) == fr.target_ne_m == paper.FIGURE_TARGET_NE_M
-        assert rec.sigma_m == fr.sigma_m == paper.FIGURE_SIGMA_M
+        assert (rec.target_north_m, rec.target_east_m) == fr.target_ne_m == (-25.0, 15.0)
+        assert rec.sigma_m == fr.sigma_m == 0.1
         assert fr.t_f_s == rec.t_f_s
         assert fr.path_ne_m.shape == (fr.times_s.size, 2)
         assert fr.last_density is not None

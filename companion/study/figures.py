@@ -2,7 +2,10 @@
 
 Fig. 1 path of the vehicle, Fig. 2 estimation error against time, Fig. 3 CDF (top row) and
 PDF (bottom row) of x and y at the last replan with the true target as a red vertical line.
-As in the paper, x is north and y is east; with FIM is drawn in blue, without in cyan.
+As in the paper, x is north and y is east; with FIM is drawn in blue, without in cyan. The
+runs of any other study's rows are drawn the same way, one colour per row.
+
+Also :func:`plot_tf_by_row`, the t_f of every run of a study per row, a box per row.
 
 matplotlib is imported inside the functions (Agg backend), so importing this module costs
 nothing and no math module ever pulls matplotlib in.
@@ -10,7 +13,7 @@ nothing and no math module ever pulls matplotlib in.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -52,8 +55,25 @@ def _pyplot() -> Any:
     return plt
 
 
+_CYCLE = ("tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray",
+          "tab:olive")
+
+
 def _order(pair: Mapping[str, FigureRun]) -> list[tuple[str, FigureRun]]:
-    return [(v, pair[v]) for v in ("fim", "nofim") if v in pair]
+    """The paper's rows first (with FIM, then without), the others in their given order."""
+    return [(v, pair[v]) for v in ("fim", "nofim") if v in pair] + [
+        (v, r) for v, r in pair.items() if v not in ("fim", "nofim")]
+
+
+def _color(pair: Mapping[str, FigureRun], v: str) -> str:
+    if v in COLORS:
+        return COLORS[v]
+    others = [k for k in pair if k not in COLORS]
+    return _CYCLE[others.index(v) % len(_CYCLE)]
+
+
+def _label(v: str) -> str:
+    return LABELS.get(v, v)
 
 
 def _outcome(r: FigureRun) -> str:
@@ -69,11 +89,11 @@ def plot_paths(pair: Mapping[str, FigureRun], path: Path, area: tuple[float, flo
         target = None
         for v, r in _order(pair):
             p = np.asarray(r.path_ne_m)
-            ax.plot(p[:, 0], p[:, 1], color=COLORS[v], lw=1.6, label=f"{LABELS[v]} ({_outcome(r)})")
+            ax.plot(p[:, 0], p[:, 1], color=_color(pair, v), lw=1.6, label=f"{_label(v)} ({_outcome(r)})")
             est = np.asarray(r.estimates_ne_m)[-1]
             if np.all(np.isfinite(est)):
-                ax.plot(est[0], est[1], marker="x", color=COLORS[v], ms=10, mew=2, ls="none", zorder=5,
-                        label=f"final estimate, {LABELS[v]}")
+                ax.plot(est[0], est[1], marker="x", color=_color(pair, v), ms=10, mew=2, ls="none", zorder=5,
+                        label=f"final estimate, {_label(v)}")
             target = r.target_ne_m
         first = _order(pair)[0][1]
         start = np.asarray(first.path_ne_m)[0]
@@ -116,7 +136,7 @@ def plot_errors(pair: Mapping[str, FigureRun], path: Path) -> Path:
             t = np.asarray(r.times_s)
             e = np.asarray(r.errors_m)
             ok = np.isfinite(e) & (e > 0)
-            ax.semilogy(t[ok], e[ok], color=COLORS[v], lw=1.4, label=f"{LABELS[v]} ({_outcome(r)})")
+            ax.semilogy(t[ok], e[ok], color=_color(pair, v), lw=1.4, label=f"{_label(v)} ({_outcome(r)})")
         ax.axvline(20.0, color="0.4", ls=":", lw=1.0, label="t = 20 s")
         ax.set_xlabel("time [s]")
         ax.set_ylabel(r"estimation error $e_{loc}(t)$ [m]")
@@ -142,9 +162,9 @@ def plot_densities(pair: Mapping[str, FigureRun], path: Path) -> Path:
             target = r.target_ne_m
             for col, (ax_d, name) in enumerate(((d.north, "x = north"), (d.east, "y = east"))):
                 z = np.linspace(ax_d.lo_m, ax_d.hi_m, 800)
-                lab = f"{LABELS[v]} (n = {d.n_estimates}, order {d.order}, t = {r.last_replan_s:.0f} s)"
-                axes[0, col].plot(z, ax_d.cdf(z), color=COLORS[v], lw=1.4, label=lab)
-                axes[1, col].plot(z, ax_d.pdf(z), color=COLORS[v], lw=1.4, label=lab)
+                lab = f"{_label(v)} (n = {d.n_estimates}, order {d.order}, t = {r.last_replan_s:.0f} s)"
+                axes[0, col].plot(z, ax_d.cdf(z), color=_color(pair, v), lw=1.4, label=lab)
+                axes[1, col].plot(z, ax_d.pdf(z), color=_color(pair, v), lw=1.4, label=lab)
                 axes[0, col].set_ylabel(f"CDF of {name.split()[0]} [-]")
                 axes[1, col].set_ylabel(f"PDF of {name.split()[0]} [1/m]")
                 axes[1, col].set_xlabel(f"{name} [m]")
@@ -173,3 +193,22 @@ def write_figures(pair: Mapping[str, FigureRun], out_dir: Path,
     out_dir.mkdir(parents=True, exist_ok=True)
     f1, f2, f3 = (out_dir / name for name in FIGURE_FILES)
     return [plot_paths(pair, f1, area), plot_errors(pair, f2), plot_densities(pair, f3)]
+
+
+def plot_tf_by_row(records: Sequence[Any], rows: Sequence[str], scenarios: Sequence[str], path: Path) -> Path:
+    """t_f of every run, a box per row, a panel per scenario (runs not localized count as t_max)."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(scenarios), figsize=(max(4.0, 1.2 * len(rows)) * len(scenarios), 4.2),
+                             squeeze=False, constrained_layout=True)
+    try:
+        for ax, s in zip(axes[0], scenarios, strict=True):
+            data = [[r.t_f_s for r in records if r.scenario == s and r.variant == v] for v in rows]
+            ax.boxplot(data, showmeans=True)
+            ax.set_xticks(range(1, len(rows) + 1), [v.replace(" ", "\n") for v in rows], fontsize=7)
+            ax.set_title(f"scenario {s}", fontsize=10)
+            ax.set_ylabel("t_f [s]")
+            ax.grid(True, axis="y", alpha=0.3)
+        fig.savefig(path, dpi=120)
+    finally:
+        plt.close(fig)
+    return path

@@ -1,75 +1,181 @@
-"""Run a batch of independent tasks in this process or on a local process pool.
+"""Where a batch runs: this process, a local process pool, or a Dask cluster, behind one interface.
 
-:func:`run_tasks` knows nothing of what a task is: it takes the tasks and a callable that runs
-one, and returns the results in task order, whatever the number of workers and whatever order
-they finish in. The callable is sent to each worker process once, when the worker starts, and
-kept there for the worker's lifetime, so it may hold state that is costly to build and worth
-reusing across tasks (a built NLP, say); it must then give the same result for a task whatever
-it ran before, or the results would depend on how tasks were spread over workers.
+Each is a :class:`concurrent.futures.Executor` (:func:`open_executor`): this process
+(:class:`InlineExecutor`, one worker), a :class:`~concurrent.futures.ProcessPoolExecutor` of
+``workers`` processes, or the executor of a ``distributed.Client`` (``Client.get_executor()``),
+connected to a scheduler (``tcp://HOST:8786``) or to a ``LocalCluster`` of N worker processes
+that it starts (``local:N``). The batch engine submits to it and collects with
+:func:`completed`, the same code whatever runs the tasks.
 
-Workers use the ``spawn`` start method by default: CasADi does not promise to survive ``fork``.
+dask is imported only when a scheduler is asked for; without it, :class:`ClusterUnavailable`
+says how to install it. Local workers use the ``spawn`` start method: CasADi does not promise
+to survive ``fork``.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
+import logging
 import multiprocessing
-from collections.abc import Callable, Sequence
-from typing import Any, TypeVar, cast
+import re
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+from companion.errors import CompanionError
+
+log = logging.getLogger(__name__)
 
 T = TypeVar("T")
-R = TypeVar("R")
 
-_RUN_ONE: Callable[[Any], Any] | None = None
-"""The callable of this worker process, set by :func:`_init_worker` (the pool's initializer)."""
-
-
-def _init_worker(run_one: Callable[[Any], Any]) -> None:
-    global _RUN_ONE  # noqa: PLW0603 - per-process state of a pool worker, set once by the initializer
-    _RUN_ONE = run_one
+CLUSTER_EXTRA = "pip install 'beacon-search[cluster]'"
+_LOCAL = re.compile(r"local:(\d+)")
+_ADDRESS = re.compile(r"[a-z][a-z0-9+.-]*://\S+")
 
 
-def _run_in_worker(task: Any) -> Any:
-    if _RUN_ONE is None:  # pragma: no cover - the initializer always runs first
-        raise RuntimeError("worker not initialised")
-    return _RUN_ONE(task)
+class ClusterUnavailable(CompanionError):
+    """A Dask scheduler was asked for but ``distributed`` is not installed, or it cannot be reached."""
 
 
-def run_tasks(tasks: Sequence[T], run_one: Callable[[T], R], *, workers: int,
-              mp_context: str = "spawn", start_order: Callable[[T], Any] | None = None,
-              on_result: Callable[[R], None] | None = None) -> list[R]:
-    """``[run_one(t) for t in tasks]``, on ``workers`` processes if more than one.
+@dataclass(frozen=True, slots=True)
+class Where:
+    """Where a batch runs: ``workers`` local processes (1: this process), or a Dask ``scheduler``."""
 
-    ``run_one`` must be picklable when ``workers > 1`` (a module-level function, or an instance
-    of a module-level class). ``start_order`` is a sort key for the order in which the pool
-    starts tasks (e.g. longest first, so that no worker idles at the end); in this process
-    tasks run in their given order. ``on_result`` is called in this process with each result
-    as it arrives (in completion order), e.g. for a progress bar. The first task that raises
-    cancels the tasks not yet started and its exception propagates.
-    """
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
-    results: list[R | None] = [None] * len(tasks)
-    if workers == 1:
-        for i, task in enumerate(tasks):
-            results[i] = r = run_one(task)
-            if on_result is not None:
-                on_result(r)
-        return cast("list[R]", results)  # every slot is filled
-    order = list(range(len(tasks)))
-    if start_order is not None:
-        order.sort(key=lambda i: start_order(tasks[i]))
-    ctx = multiprocessing.get_context(mp_context)
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                                initargs=(run_one,)) as pool:
-        futures = {pool.submit(_run_in_worker, tasks[i]): i for i in order}
+    workers: int = 1
+    scheduler: str | None = None  # "local:N" or a scheduler address (tcp://HOST:8786)
+
+    @property
+    def local_cluster(self) -> int | None:
+        """N of ``local:N``, else None."""
+        m = _LOCAL.fullmatch(self.scheduler or "")
+        return int(m.group(1)) if m else None
+
+    def describe(self) -> str:
+        if self.scheduler is not None:
+            n = self.local_cluster
+            if n is not None:
+                return f"a Dask LocalCluster of {n} worker(s)"
+            return f"the Dask scheduler {self.scheduler}"
+        return "this process" if self.workers == 1 else f"a pool of {self.workers} local processes"
+
+
+def parse_where(workers: int | None, scheduler: str | None, default_workers: int) -> Where:
+    """``--workers`` and ``--scheduler`` as a :class:`Where`; :class:`ValueError` saying what is wrong."""
+    if scheduler is None:
+        w = default_workers if workers is None else workers
+        if w < 1:
+            raise ValueError(f"--workers must be >= 1, got {w}")
+        return Where(workers=w)
+    if workers is not None:
+        raise ValueError("--workers is for the local pool; with --scheduler the cluster's workers run "
+                         "the batch (local:N starts N)")
+    m = _LOCAL.fullmatch(scheduler)
+    if m is not None:
+        if int(m.group(1)) < 1:
+            raise ValueError(f"--scheduler local:N needs N >= 1, got {scheduler!r}")
+        return Where(workers=int(m.group(1)), scheduler=scheduler)
+    if _ADDRESS.fullmatch(scheduler) is None:
+        raise ValueError(f"--scheduler must be local:N or a scheduler address such as tcp://HOST:8786, "
+                         f"got {scheduler!r}")
+    return Where(workers=0, scheduler=scheduler)
+
+
+class InlineExecutor(cf.Executor):
+    """Runs each task in this process when it is submitted: the executor of one worker."""
+
+    def submit(self, fn: Callable[..., T], /, *args: Any, **kwargs: Any) -> cf.Future[T]:
+        fut: cf.Future[T] = cf.Future()
         try:
-            for fut in cf.as_completed(futures):
-                results[futures[fut]] = r = fut.result()
-                if on_result is not None:
-                    on_result(r)
+            fut.set_result(fn(*args, **kwargs))
+        except Exception as exc:  # the task's error belongs to its future, as on a pool
+            fut.set_exception(exc)
+        return fut
+
+
+@dataclass(frozen=True, slots=True)
+class Opened:
+    """An open executor, how many tasks it runs at once, and how many to keep submitted."""
+
+    executor: cf.Executor
+    slots: int
+    window: int | None  # None: submit everything at once
+
+
+def _import_distributed() -> Any:
+    try:
+        import distributed
+    except ImportError as exc:
+        raise ClusterUnavailable("--scheduler needs dask.distributed, which is not installed: "
+                                 f"{CLUSTER_EXTRA}") from exc
+    return distributed
+
+
+@contextlib.contextmanager
+def open_executor(where: Where, *, mp_context: str = "spawn") -> Iterator[Opened]:
+    """An executor for ``where``, shut down on exit (pending tasks cancelled if the exit is an error)."""
+    if where.scheduler is None:
+        if where.workers == 1:
+            yield Opened(InlineExecutor(), 1, 1)  # one at a time: each result is handled as it comes
+            return
+        pool = cf.ProcessPoolExecutor(max_workers=where.workers,
+                                      mp_context=multiprocessing.get_context(mp_context))
+        try:
+            yield Opened(pool, where.workers, None)
         except BaseException:
-            for f in futures:
-                f.cancel()
+            pool.shutdown(wait=False, cancel_futures=True)
             raise
-    return cast("list[R]", results)  # every slot is filled
+        pool.shutdown(wait=True)
+        return
+    distributed = _import_distributed()
+    with contextlib.ExitStack() as stack:
+        n_local = where.local_cluster
+        if n_local is not None:
+            cluster = stack.enter_context(distributed.LocalCluster(
+                n_workers=n_local, threads_per_worker=1, processes=True, dashboard_address=":0",
+                silence_logs=logging.ERROR))  # ":0": any free port, never one another cluster holds
+            client = stack.enter_context(distributed.Client(cluster))
+        else:
+            try:
+                client = stack.enter_context(distributed.Client(where.scheduler, timeout="20s"))
+            except OSError as exc:
+                raise ClusterUnavailable(f"cannot reach the Dask scheduler {where.scheduler}: {exc}") from exc
+        slots = sum(client.nthreads().values())
+        log.info("Dask: scheduler %s, %d worker thread(s)", client.scheduler.address, slots)
+        executor = client.get_executor(pure=False)
+        try:
+            yield Opened(executor, slots, None)
+        except BaseException:
+            executor.shutdown(wait=False)
+            raise
+        executor.shutdown(wait=True)
+
+
+def completed(executor: cf.Executor, fn: Callable[..., Any], items: Iterable[T],
+              args: Callable[[T], tuple[Any, ...]], *,
+              window: int | None) -> Iterator[tuple[T, cf.Future[Any]]]:
+    """Submit ``fn(*args(item))`` for each item, at most ``window`` pending at once (None: all), and
+    yield ``(item, future)`` as each finishes. Closing the generator cancels what has not started."""
+    it = iter(items)
+    pending: dict[cf.Future[Any], T] = {}
+
+    def fill() -> None:
+        while window is None or len(pending) < window:
+            item = next(it, _END)
+            if item is _END:
+                return
+            pending[executor.submit(fn, *args(item))] = item
+
+    try:
+        fill()
+        while pending:
+            done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+            for fut in done:
+                yield pending.pop(fut), fut
+            fill()
+    finally:
+        for fut in pending:
+            fut.cancel()
+
+
+_END: Any = object()

@@ -9,13 +9,20 @@ from collections.abc import Callable
 from pathlib import Path
 
 from companion.config.loader import load_config
-from companion.study.paper.design import PAPER_CONFIG, paper_deviations
+from companion.study.command import EXIT_INTERRUPTED, announce, check_counts, failures_text, fly_batch
+from companion.study.engine import already_done
+from companion.study.journal import JournalMismatch
+from companion.study.outputs import git_commit
+from companion.study.paper.design import PAPER_CONFIG, paper_deviations, paper_study
 from companion.study.paper.outputs import write_outputs
 from companion.study.paper.records import RunRecord
-from companion.study.paper.runner import run_paper
+from companion.study.paper.runner import paper_batch, paper_outcome
 from companion.study.paper.summary import check_claims, format_table
+from companion.study.pool import parse_where
 
 log = logging.getLogger(__name__)
+
+__all__ = ["EXIT_INTERRUPTED", "reproduce_command", "run_command"]
 
 
 def reproduce_command(rec: RunRecord, config_path: str, *, faithful: bool) -> str:
@@ -34,30 +41,46 @@ def _display_path(p: Path) -> str:
 
 
 def run_command(*, config: str | None, runs: int, seed: int, workers: int | None, faithful: bool,
-                out: str | None, progress: bool = True,
-                echo: Callable[[str], None] = print) -> int:
+                out: str | None, progress: bool = True, scheduler: str | None = None, dry_run: bool = False,
+                fresh: bool = False, echo: Callable[[str], None] = print) -> int:
     """``companion paper``: run, print the table (and the checks), write the files."""
-    for name, value, least in (("--runs", runs, 1), ("--seed", seed, 0), ("--workers", workers, 1)):
-        if value is not None and value < least:
-            print(f"companion paper: {name} must be >= {least}, got {value}", file=sys.stderr)
-            return 2
+    prog = "companion paper"
+    if not check_counts(prog, runs, seed):
+        return 2
+    try:
+        where = parse_where(workers, scheduler, os.cpu_count() or 1)
+    except ValueError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
     cfg_path = config if config is not None else str(PAPER_CONFIG)
     base = load_config(cfg_path)
     for w in paper_deviations(base):
         log.warning("config differs from the paper's setup: %s", w)
-    n_workers = workers if workers is not None else (os.cpu_count() or 1)
     out_dir = Path(out if out is not None else ("out/paper_faithful" if faithful else "out/paper"))
-    outcome = run_paper(base, runs=runs, seed=seed, workers=n_workers, faithful=faithful, progress=progress)
+    shown_cfg = cfg_path if config is not None else _display_path(PAPER_CONFIG)
+    try:
+        if dry_run:
+            study = paper_study(base, runs=runs, seed=seed, faithful=faithful)
+            announce(study, 0 if fresh else already_done(study, out_dir), out_dir, where, echo)
+            return 0
+        batch = paper_batch(base, runs=runs, seed=seed, faithful=faithful, out_dir=out_dir,
+                            config_path=Path(cfg_path), fresh=fresh, commit=git_commit())
+    except JournalMismatch as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    announce(batch.study, len(batch.done), out_dir, where, echo)
+    res = fly_batch(prog, batch, where, progress=progress, desc="paper runs")
+    if isinstance(res, int):
+        return res
+    outcome = paper_outcome(res, base, faithful=faithful)
     echo(format_table(outcome))
-    errors = sum(bool(r.error) for r in outcome.records)
-    if errors:
-        echo(f"WARNING: {errors} run(s) raised; see the 'error' column of runs.csv")
+    for line in failures_text(res):
+        echo(line)
     if not faithful:
         echo("")
         echo("Must-show checks (issue #3):")
         for claim, ok in check_claims(outcome.results):
             echo(f"  [{'ok' if ok else 'FAIL'}] {claim}")
-    shown_cfg = cfg_path if config is not None else _display_path(PAPER_CONFIG)
     failed = [r for r in outcome.records if not r.localized]
     if failed:
         echo("")
@@ -66,10 +89,11 @@ def run_command(*, config: str | None, runs: int, seed: int, workers: int | None
         for r in failed:
             if (r.scenario, r.variant) not in seen:
                 seen.add((r.scenario, r.variant))
-                cmd = reproduce_command(r, shown_cfg, faithful=faithful)
+                cmd = (res.commands.get((r.scenario, r.variant, r.index))
+                       or reproduce_command(r, shown_cfg, faithful=faithful))
                 echo(f"  {r.scenario}/{r.variant}/{r.index}: {cmd}")
     paths = write_outputs(outcome, out_dir, config_path=cfg_path)
     echo("")
-    echo(f"{len(outcome.records)} runs in {outcome.wall_s:.1f} s on {n_workers} worker(s); wrote "
-         + ", ".join(str(p) for p in paths))
+    echo(f"{res.study.missions} runs ({res.flown} flown now, {res.reused} already done) in "
+         f"{outcome.wall_s:.1f} s on {res.where.describe()}; wrote " + ", ".join(str(p) for p in paths))
     return 0

@@ -1,48 +1,15 @@
-"""The values a batch of the study produces: one record per run, and the batch's outcome."""
+"""The outcome of a batch of the paper's study (the run records are the engine's)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from companion.study.records import RunRecord, RunTiming
+
 if TYPE_CHECKING:
+    from companion.study.engine import Entry
     from companion.study.figures import FigureRun
-
-
-@dataclass(frozen=True, slots=True)
-class RunRecord:
-    """The outcome of one run: a row of ``runs.csv``. Deterministic (no wall-clock values)."""
-
-    scenario: str
-    variant: str
-    index: int
-    target_north_m: float
-    target_east_m: float
-    sigma_m: float
-    sim_seed: int
-    localized: bool
-    t_f_s: float
-    eloc_tf_m: float
-    eloc20_m: float
-    bound_s: float
-    estimate_north_m: float
-    estimate_east_m: float
-    estimate_sigma_m: float
-    replans: int
-    planner_failures: int
-    ipopt_iterations: int
-    error: str = ""
-
-
-@dataclass(frozen=True, slots=True)
-class RunTiming:
-    """Wall-clock figures of one run (kept apart: they differ from one batch to the next)."""
-
-    scenario: str
-    variant: str
-    index: int
-    wall_s: float
-    solve_times_s: tuple[float, ...]
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,9 +22,16 @@ class PaperOutcome:
     workers: int
     records: tuple[RunRecord, ...]  # sorted by scenario, row, run index
     timings: tuple[RunTiming, ...]
-    figure_runs: dict[str, FigureRun]  # by variant: the figure pair (design.figure_spec)
+    figure_runs: dict[str, FigureRun]  # by variant: the figure pair (scenario F of the spec)
     figure_records: tuple[RunRecord, ...]
     results: dict[str, dict[str, dict[str, Any]]]  # results.json
     wall_s: float
     area_ne_m: tuple[float, float, float, float]  # north min, max, east min, max
     config_warnings: tuple[str, ...] = field(default=())
+    where: str = ""  # what flew the runs
+    reused: int = 0  # runs read from the results file of an earlier batch
+    failures: tuple[Entry, ...] = ()  # runs that raised, with their command lines
+    sigma_floor_m: float | None = None
+
+
+__all__ = ["PaperOutcome", "RunRecord", "RunTiming"]

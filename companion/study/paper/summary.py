@@ -1,26 +1,16 @@
-"""The statistics of a batch, the claims they are checked against, and Table I as text.
+"""The paper's Table I beside ours, and the claims our numbers are checked against.
 
-Per row (:func:`summarize`): ``mean_tf_s`` averages t_f over *all* runs, a run that is not
-localized counting as t_max (so it is a lower bound on the true mean if some runs fail;
-``localized`` says how many did not). ``eloc20`` is the estimate's error at t = 20 s, or its
-final error if the mission ended before 20 s. ``mean_bound_s`` is the mean of
-:func:`~companion.study.paper.design.lower_bound_s`, an omniscient straight-line bound on t_f.
+The statistics of each row are the engine's (:mod:`companion.study.summary`, re-exported here).
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 from companion.study.paper.design import SCENARIOS, VARIANTS
-from companion.study.paper.records import PaperOutcome, RunRecord
-
-OUTLIER_M = 5.0
-"""An e_loc(20 s) above this counts as a 20-second outlier (typically the mirror branch)."""
+from companion.study.paper.records import PaperOutcome
+from companion.study.summary import OUTLIER_M, RESULT_KEYS, fmt, summarize, summarize_all
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,66 +31,6 @@ PAPER_TABLE: dict[tuple[str, str], PaperRow] = {
 }
 """Tabasso & Cichella, Table I (25 runs per row). Printed beside ours, never used as ours."""
 
-RESULT_KEYS: tuple[str, ...] = (
-    "runs", "localized", "mean_tf_s", "median_tf_s", "mean_eloc_tf_m", "mean_eloc20_m",
-    "median_eloc20_m", "eloc20_over_5m", "mean_bound_s",
-)
-"""The keys every row of ``results.json`` has (more follow them, see :func:`summarize`)."""
-
-
-def _finite_or_none(x: float) -> float | None:
-    return float(x) if math.isfinite(x) else None
-
-
-def summarize(records: Iterable[RunRecord]) -> dict[str, Any]:
-    """The statistics of one row (see the module docstring for what each averages)."""
-    recs = list(records)
-    if not recs:
-        raise ValueError("no runs to summarize")
-    tf = np.array([r.t_f_s for r in recs])
-    loc = np.array([r.localized for r in recs])
-    etf = np.array([r.eloc_tf_m for r in recs])
-    e20 = np.array([r.eloc20_m for r in recs])
-    bound = np.array([r.bound_s for r in recs])
-    mean_tf = float(np.mean(tf))
-    mean_bound = float(np.mean(bound))
-    row: dict[str, Any] = {
-        "runs": len(recs),
-        "localized": int(np.sum(loc)),
-        "mean_tf_s": mean_tf,
-        "median_tf_s": float(np.median(tf)),
-        "mean_eloc_tf_m": _finite_or_none(float(np.mean(etf))),
-        "mean_eloc20_m": _finite_or_none(float(np.mean(e20))),
-        "median_eloc20_m": _finite_or_none(float(np.median(e20))),
-        "eloc20_over_5m": int(np.sum(e20 > OUTLIER_M)),
-        "mean_bound_s": mean_bound,
-        "ratio_mean_tf_over_bound": _finite_or_none(mean_tf / mean_bound) if mean_bound > 0 else None,
-        "mean_tf_localized_s": _finite_or_none(float(np.mean(tf[loc]))) if loc.any() else None,
-        "max_tf_s": float(np.max(tf)),
-        "median_eloc_tf_m": _finite_or_none(float(np.median(etf))),
-        "max_eloc_tf_m": _finite_or_none(float(np.max(etf))),
-        "max_eloc20_m": _finite_or_none(float(np.max(e20))),
-        "replans": int(sum(r.replans for r in recs)),
-        "planner_failures": int(sum(r.planner_failures for r in recs)),
-        "errors": int(sum(bool(r.error) for r in recs)),
-        "not_localized_runs": [r.index for r in recs if not r.localized],
-        "eloc20_over_5m_runs": [r.index for r in recs if r.eloc20_m > OUTLIER_M],
-    }
-    return row
-
-
-def summarize_all(records: Iterable[RunRecord]) -> dict[str, dict[str, dict[str, Any]]]:
-    """``{"A": {"fim": row, "nofim": row}, "B": {...}}`` for the scenarios and rows present."""
-    recs = list(records)
-    out: dict[str, dict[str, dict[str, Any]]] = {}
-    for s in SCENARIOS:
-        for v in ("fim", "nofim"):
-            rows = [r for r in recs if r.scenario == s and r.variant == v]
-            if rows:
-                out.setdefault(s, {})[v] = summarize(rows)
-    return out
-
-
 def check_claims(results: dict[str, dict[str, dict[str, Any]]]) -> list[tuple[str, bool]]:
     """What the default planner must show in the numbers, each claim with its verdict.
 
@@ -116,14 +46,14 @@ def check_claims(results: dict[str, dict[str, dict[str, Any]]]) -> list[tuple[st
         (f"A with FIM: every run localized ({a['fim']['localized']}/{a['fim']['runs']})",
          a["fim"]["localized"] == a["fim"]["runs"]),
         (f"A with FIM: mean t_f <= 40 s ({a['fim']['mean_tf_s']:.1f} s)", le(a["fim"]["mean_tf_s"], 40.0)),
-        (f"A with FIM: median e_loc(20 s) <= 0.3 m ({_fmt(a['fim']['median_eloc20_m'], 3)} m)",
+        (f"A with FIM: median e_loc(20 s) <= 0.3 m ({fmt(a['fim']['median_eloc20_m'], 3)} m)",
          le(a["fim"]["median_eloc20_m"], 0.3)),
         (f"A with FIM: at most 2 in 50 runs with e_loc(20 s) > 5 m ({a['fim']['eloc20_over_5m']} in "
          f"{a['fim']['runs']})", a["fim"]["eloc20_over_5m"] <= 2 * a["fim"]["runs"] / 50),
         (f"B with FIM: every run localized ({b['fim']['localized']}/{b['fim']['runs']})",
          b["fim"]["localized"] == b["fim"]["runs"]),
         (f"B with FIM: mean t_f <= 50 s ({b['fim']['mean_tf_s']:.1f} s)", le(b["fim"]["mean_tf_s"], 50.0)),
-        (f"B with FIM: mean e_loc(20 s) <= 2 m ({_fmt(b['fim']['mean_eloc20_m'], 2)} m)",
+        (f"B with FIM: mean e_loc(20 s) <= 2 m ({fmt(b['fim']['mean_eloc20_m'], 2)} m)",
          le(b["fim"]["mean_eloc20_m"], 2.0)),
         *[(f"{s}: with FIM beats without on mean t_f ({results[s]['fim']['mean_tf_s']:.1f} s vs "
            f"{results[s]['nofim']['mean_tf_s']:.1f} s)",
@@ -132,10 +62,6 @@ def check_claims(results: dict[str, dict[str, dict[str, Any]]]) -> list[tuple[st
            f"({results[s]['fim']['eloc20_over_5m']} vs {results[s]['nofim']['eloc20_over_5m']})",
            results[s]["fim"]["eloc20_over_5m"] < results[s]["nofim"]["eloc20_over_5m"]) for s in SCENARIOS],
     ]
-
-
-def _fmt(x: Any, digits: int = 1) -> str:
-    return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{digits}f}"
 
 
 def format_table(outcome: PaperOutcome) -> str:
@@ -157,9 +83,9 @@ def format_table(outcome: PaperOutcome) -> str:
                 f"{s} {'with FIM' if v == 'fim' else 'w/o FIM'}", p.sigma,
                 f"{row['localized']}/{row['runs']}",
                 f"{row['mean_tf_s']:.1f} [{p.tf_s:g}]", f"{row['median_tf_s']:.1f}",
-                f"{_fmt(row['mean_eloc_tf_m'], 2)} [{p.eloc_tf}]",
-                f"{_fmt(row['mean_eloc20_m'], 2)} [{p.eloc20_m:g}]", _fmt(row["median_eloc20_m"], 2),
-                f"{row['eloc20_over_5m']}", f"{row['mean_bound_s']:.1f}", _fmt(ratio, 2),
+                f"{fmt(row['mean_eloc_tf_m'], 2)} [{p.eloc_tf}]",
+                f"{fmt(row['mean_eloc20_m'], 2)} [{p.eloc20_m:g}]", fmt(row["median_eloc20_m"], 2),
+                f"{row['eloc20_over_5m']}", f"{row['mean_bound_s']:.1f}", fmt(ratio, 2),
             ])
     widths = [max(len(r[i]) for r in lines) for i in range(len(cols))]
     text = [head]
@@ -173,3 +99,7 @@ def format_table(outcome: PaperOutcome) -> str:
     text.append("bound = mean omniscient lower bound (straight line to the true target from rest at "
                 "v_max, a_max, minus r_t).")
     return "\n".join(text)
+
+
+__all__ = ["OUTLIER_M", "PAPER_TABLE", "RESULT_KEYS", "PaperRow", "check_claims", "format_table", "summarize",
+           "summarize_all"]

@@ -1,0 +1,137 @@
+"""``companion study SPEC``: check a spec, fly what is missing wherever asked, print the table.
+
+Also the parts ``companion paper`` shares: how many missions a study means and how many are
+already done (:func:`announce`), and flying a batch with the interruptions a person meets
+turned into one line and an exit status (:func:`fly_batch`): 130 after Ctrl-C, 1 when the
+batch stopped (a pool broke, the scheduler went away), 2 when the cluster cannot be had or the
+output directory holds another study. Everything finished is in ``DIR/runs.jsonl`` then, and
+the same command flies only the rest.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from companion.errors import ConfigError
+from companion.study.engine import Batch, BatchAborted, StudyOutcome, already_done, table_order
+from companion.study.journal import JOURNAL_NAME, JournalMismatch
+from companion.study.outputs import REPO, git_commit, write_study_outputs
+from companion.study.pool import ClusterUnavailable, Where, parse_where
+from companion.study.spec import Study, load_study
+from companion.study.summary import format_rows, summarize_all
+
+log = logging.getLogger(__name__)
+
+DEFAULT_CONFIG = REPO / "configs" / "default.yaml"
+EXIT_INTERRUPTED = 130
+MAX_FAILURES_SHOWN = 10
+
+
+def _err(prog: str, msg: str) -> None:
+    print(f"{prog}: {msg}", file=sys.stderr)
+
+
+def check_counts(prog: str, runs: int | None, seed: int | None) -> bool:
+    for name, value, least in (("--runs", runs, 1), ("--seed", seed, 0)):
+        if value is not None and value < least:
+            _err(prog, f"{name} must be >= {least}, got {value}")
+            return False
+    return True
+
+
+def missions_text(study: Study) -> str:
+    """``202 missions = 2 rows x (A 50 + B 50 + F 1 runs)``."""
+    per = " + ".join(f"{s.name} {study.runs_of(s)}" for s in study.scenarios)
+    return f"{study.missions} missions = {len(study.rows)} row(s) x ({per} runs)"
+
+
+def announce(study: Study, done: int, out_dir: Path | None, where: Where,
+             echo: Callable[[str], None]) -> None:
+    """Say what the study means, how much of it is done and where the rest will run."""
+    echo(f"{study.name}: {missions_text(study)}, seed {study.seed}")
+    where_to = f" on {where.describe()}" if done < study.missions else ""
+    echo(f"{done} runs already done, {study.missions - done} to run{where_to}"
+         + (f" (results in {out_dir / JOURNAL_NAME})" if out_dir is not None else ""))
+
+
+def fly_batch(prog: str, batch: Batch, where: Where, *, progress: bool, desc: str | None = None,
+              mp_context: str = "spawn") -> StudyOutcome | int:
+    """Fly the batch; its outcome, or the exit status after one line saying why it stopped."""
+    try:
+        return batch.run(where, progress=progress, desc=desc, mp_context=mp_context)
+    except KeyboardInterrupt:
+        rest = len(batch.runs) - len(batch.done)
+        where_kept = f"in {batch.journal.path}" if batch.journal is not None else "nowhere (no --out)"
+        _err(prog, f"interrupted: {len(batch.done)} of {len(batch.runs)} runs are kept {where_kept}; "
+                   f"the same command flies the {rest} others")
+        return EXIT_INTERRUPTED
+    except BatchAborted as exc:
+        _err(prog, f"{exc}; {len(batch.done)} of {len(batch.runs)} runs are kept; "
+                   "the same command flies the rest")
+        return 1
+    except ClusterUnavailable as exc:
+        _err(prog, str(exc))
+        return 2
+    finally:
+        batch.close()
+
+
+def failures_text(outcome: StudyOutcome) -> list[str]:
+    if not outcome.failures:
+        return []
+    lines = [f"{len(outcome.failures)} run(s) raised (recorded with their error; the batch went on); "
+             "to fly one again:"]
+    for e in outcome.failures[:MAX_FAILURES_SHOWN]:
+        r = e.record
+        lines.append(f"  {r.scenario}/{r.variant}/{r.index}: {r.error}")
+        if e.command:
+            lines.append(f"    {e.command}")
+    if len(outcome.failures) > MAX_FAILURES_SHOWN:
+        lines.append(f"  ... and {len(outcome.failures) - MAX_FAILURES_SHOWN} more in run_info.json")
+    return lines
+
+
+def study_command(*, spec: str, runs: int | None, seed: int | None, out: str | None, workers: int | None,
+                  scheduler: str | None, dry_run: bool, config: str | None = None, fresh: bool = False,
+                  progress: bool = True, echo: Callable[[str], None] = print) -> int:
+    """``companion study``: 0 when every run finished without raising, 1 when some raised."""
+    prog = "companion study"
+    if not check_counts(prog, runs, seed):
+        return 2
+    try:
+        where = parse_where(workers, scheduler, os.cpu_count() or 1)
+    except ValueError as exc:
+        _err(prog, str(exc))
+        return 2
+    try:
+        study = load_study(spec, config=config, default_config=DEFAULT_CONFIG, runs=runs, seed=seed)
+    except ConfigError as exc:
+        _err(prog, f"{spec}: {exc}")
+        return 2
+    out_dir = Path(out) if out is not None else Path("out") / "study" / study.name
+    try:
+        if dry_run:
+            announce(study, 0 if fresh else already_done(study, out_dir), out_dir, where, echo)
+            return 0
+        batch = Batch(study, out_dir, fresh=fresh, commit=git_commit())
+        announce(study, len(batch.done), out_dir, where, echo)
+    except JournalMismatch as exc:
+        _err(prog, str(exc))
+        return 2
+    res = fly_batch(prog, batch, where, progress=progress)
+    if isinstance(res, int):
+        return res
+    results = summarize_all(res.records)
+    echo(f"{study.name}: {study.runs} runs per scenario and row, seed {study.seed}"
+         + (f" ({study.description})" if study.description else ""))
+    echo(format_rows(table_order(study), results))
+    for line in failures_text(res):
+        echo(line)
+    paths = write_study_outputs(res, results, out_dir)
+    echo(f"{study.missions} runs ({res.flown} flown now, {res.reused} already done) in {res.wall_s:.1f} s on "
+         f"{res.where.describe()}; wrote " + ", ".join(str(p) for p in paths))
+    return 1 if res.failures else 0
