@@ -1,4 +1,4 @@
-"""The ``companion`` command line: ``run``, ``demo``, ``sim``, ``paper``, ``replay``, ``bench``.
+"""The ``companion`` command line: ``run``, ``demo``, ``sim``, ``paper``, ``study``, ``replay``, ``bench``.
 
 The CLI prints for people (progress, a summary) and writes machine-readable JSON where asked
 with ``--json``. Library modules only log.
@@ -111,7 +111,27 @@ def cmd_paper(args: argparse.Namespace) -> int:
     from companion.study.paper import run_command
 
     return run_command(config=args.config, runs=args.runs, seed=args.seed, workers=args.workers,
-                       faithful=args.faithful, out=args.out)
+                       faithful=args.faithful, out=args.out, scheduler=args.scheduler, dry_run=args.dry_run,
+                       fresh=args.fresh)
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    from companion.study.command import study_command
+
+    return study_command(spec=args.spec, runs=args.runs, seed=args.seed, out=args.out, workers=args.workers,
+                         scheduler=args.scheduler, dry_run=args.dry_run, config=args.config, fresh=args.fresh)
+
+
+def _add_batch_options(p: Any) -> None:
+    """Where a batch runs, and what to do with an earlier batch in the same directory."""
+    p.add_argument("--workers", type=int,
+                   help="local worker processes (default: os.cpu_count(); 1: this process)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on a Dask cluster: tcp://HOST:8786, or local:N to start a LocalCluster of N "
+                   "worker processes (needs pip install 'beacon-search[cluster]')")
+    p.add_argument("--dry-run", action="store_true", help="say how many missions it means, and stop")
+    p.add_argument("--fresh", action="store_true",
+                   help="start over: set aside the results file of an earlier batch in --out")
 
 
 def _add_paper_parser(sub: Any) -> None:
@@ -120,11 +140,26 @@ def _add_paper_parser(sub: Any) -> None:
     pp.add_argument("--config", help="YAML config (default: configs/paper.yaml)")
     pp.add_argument("--runs", type=int, default=50, help="runs per row (default 50; the paper: 25)")
     pp.add_argument("--seed", type=int, default=1, help="seed of the targets, sigmas and noise (>= 0)")
-    pp.add_argument("--workers", type=int, help="worker processes (default: os.cpu_count())")
     pp.add_argument("--faithful", action="store_true",
                     help="the paper's formulation as written (raw det FIM, norm of the marginals)")
-    pp.add_argument("--out", help="output directory (default out/paper, or out/paper_faithful)")
+    pp.add_argument("--out", help="output directory (default out/paper, or out/paper_faithful); a batch "
+                    "started again there flies only the runs it is missing")
+    _add_batch_options(pp)
     pp.set_defaults(func=cmd_paper)
+
+
+def _add_study_parser(sub: Any) -> None:
+    """``companion study``: a study from a spec file (see companion/study/spec.py, docs/studies.md)."""
+    sp = sub.add_parser("study", help="run a study from a spec file: rows of config overrides x scenarios "
+                        "x runs")
+    sp.add_argument("spec", help="the spec file (YAML), or the name of a built-in study (paper)")
+    sp.add_argument("--runs", type=int, help="runs per scenario and row (default: the spec's)")
+    sp.add_argument("--seed", type=int, help="seed of the draws and the noise, >= 0 (default: the spec's)")
+    sp.add_argument("--config", help="base YAML config (default: the spec's, else configs/default.yaml)")
+    sp.add_argument("--out", help="output directory (default out/study/<study>); a batch started again there "
+                    "flies only the runs it is missing")
+    _add_batch_options(sp)
+    sp.set_defaults(func=cmd_study)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -241,6 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_bench)
     _add_app_parsers(sub)
     _add_paper_parser(sub)
+    _add_study_parser(sub)
     _add_replay_parser(sub)
     return p
 
