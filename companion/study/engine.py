@@ -194,6 +194,9 @@ class Batch:
             self.journal.close()
 
     def _entry(self, run: Run, fut: cf.Future[RunOutput]) -> Entry:
+        if fut.cancelled():  # not by us: the executor dropped it (a Dask client that lost its scheduler)
+            raise BatchAborted(f"the batch stopped: run {run.scenario}/{run.row}/{run.index} was cancelled "
+                               "by the executor (the scheduler gone?)")
         exc = fut.exception()
         if exc is None:
             rec, timing, fig = fut.result()

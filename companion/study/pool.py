@@ -142,7 +142,7 @@ def open_executor(where: Where, *, mp_context: str = "spawn") -> Iterator[Opened
                 raise ClusterUnavailable(f"cannot reach the Dask scheduler {where.scheduler}: {exc}") from exc
         slots = sum(client.nthreads().values())
         log.info("Dask: scheduler %s, %d worker thread(s)", client.scheduler.address, slots)
-        executor = client.get_executor(pure=False)
+        executor = client.get_executor(pure=False)  # tasks start in the order they are submitted
         try:
             yield Opened(executor, slots, None)
         except BaseException:
