@@ -121,6 +121,14 @@ def test_grid_rows_are_the_product_first_key_slowest() -> None:
     assert len({(x.scenario, x.index, x.sim_seed) for x in st.run_list()}) == 3
 
 
+def test_a_mapping_value_merges_into_its_section() -> None:
+    st = _study(overrides={"planner.weights.time": 0.5}, grid={"planner.weights": [{"fim": 2}, {"fim": 3}]})
+    assert [r.name for r in st.rows] == ["planner.weights={'fim': 2}", "planner.weights={'fim': 3}"]
+    w = st.rows[1].config.planner.weights
+    assert (w.fim, w.time) == (3.0, 0.5)  # the other weights are the base's, not the schema's defaults
+    _refused("grid.planner.weights.fim[1]", ">= 0", grid={"planner.weights": [{"fim": 2}, {"fim": -3}]})
+
+
 def test_rows_by_name_list_and_study_overrides() -> None:
     st = _study(overrides={"termination": {"max_time_s": 30}},
                 rows={"slow": {"vehicle.max_speed_m_s": 0.5}, "fast": {"vehicle": {"max_speed_m_s": 2}}})

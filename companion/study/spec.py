@@ -406,15 +406,20 @@ def _rows(data: Mapping[str, Any], base: Config) -> tuple[Row, ...]:
         grid = data["grid"]
         if not isinstance(grid, Mapping) or not grid:
             raise SpecError("grid", "must be a non-empty mapping of config keys to lists of values")
-        axes: list[list[tuple[str, Any]]] = []
+        axes: list[list[tuple[tuple[str, Any], tuple[tuple[str, Any], ...]]]] = []
         for key, values in grid.items():
             if not isinstance(values, list) or not values:
                 raise SpecError(f"grid.{key}", f"must be a non-empty list of values, got {values!r}")
+            axis = []
             for i, v in enumerate(values):  # each value alone first: the error names it
-                _apply(base, [(str(key), v)], "grid", i)
-            axes.append([(str(key), v) for v in values])
+                ov = _overrides({str(key): v}, "grid")  # a mapping value merges into the section
+                _apply(base, ov, "grid", i)
+                axis.append(((str(key), v), ov))
+            axes.append(axis)
         for combo in itertools.product(*axes):
-            rows.append(Row(_row_name(combo), combo, _apply(base, combo, "grid")))
+            overrides = tuple(kv for _, ov in combo for kv in ov)
+            name = _row_name([named for named, _ in combo])
+            rows.append(Row(name, overrides, _apply(base, overrides, "grid")))
     elif "rows" in data:
         raw = data["rows"]
         if isinstance(raw, Mapping):
