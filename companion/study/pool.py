@@ -112,6 +112,21 @@ def _import_distributed() -> Any:
 
 
 @contextlib.contextmanager
+def _quiet_local_cluster() -> Iterator[None]:
+    """A LocalCluster's scheduler runs in this process and logs its every step at INFO (and a
+    benign traceback when it closes); that chatter is the cluster's, not the batch's, so it is
+    kept out unless this process logs at INFO or below."""
+    logger = logging.getLogger("distributed")
+    before = logger.level
+    if logging.getLogger().getEffectiveLevel() >= logging.WARNING:
+        logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        logger.setLevel(before)
+
+
+@contextlib.contextmanager
 def open_executor(where: Where, *, mp_context: str = "spawn") -> Iterator[Opened]:
     """An executor for ``where``, shut down on exit (pending tasks cancelled if the exit is an error)."""
     if where.scheduler is None:
@@ -131,6 +146,7 @@ def open_executor(where: Where, *, mp_context: str = "spawn") -> Iterator[Opened
     with contextlib.ExitStack() as stack:
         n_local = where.local_cluster
         if n_local is not None:
+            stack.enter_context(_quiet_local_cluster())
             cluster = stack.enter_context(distributed.LocalCluster(
                 n_workers=n_local, threads_per_worker=1, processes=True, dashboard_address=":0",
                 silence_logs=logging.ERROR))  # ":0": any free port, never one another cluster holds
