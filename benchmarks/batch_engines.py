@@ -1,0 +1,81 @@
+"""The paper's batch on a local process pool and on a Dask LocalCluster, in one process.
+
+Flies ``companion paper``'s batch (4 rows x ``--runs`` runs, plus the figure pair) through the
+batch engine twice, once on a pool of ``--workers`` spawn processes and once on a
+``LocalCluster`` of as many worker processes (``--scheduler local:N``), and prints the wall
+time of each (from the call to its outcome: starting the workers, their imports and NLP builds
+included, as a user pays them), their ratio, and whether ``results.json`` and ``runs.csv``
+came out byte-identical. Needs ``pip install 'beacon-search[cluster]'``.
+
+    .venv/bin/python benchmarks/batch_engines.py --runs 50 --seed 1 --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from companion.config.loader import load_config
+from companion.study.outputs import write_results_json, write_runs_csv
+from companion.study.paper import PAPER_CONFIG, paper_batch
+from companion.study.pool import Where
+from companion.study.summary import summarize_all
+
+
+def fly(where: Where, runs: int, seed: int,
+        out_dir: Path) -> tuple[float, dict[str, bytes], list[float], int]:
+    """Wall time of one batch, its two deterministic files, the table runs' wall times, the runs flown."""
+    base = load_config(PAPER_CONFIG)
+    batch = paper_batch(base, runs=runs, seed=seed)
+    t0 = time.perf_counter()
+    outcome = batch.run(where, progress=False)
+    wall = time.perf_counter() - t0
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_results_json(summarize_all(outcome.records), out_dir / "results.json")
+    write_runs_csv(outcome.records, out_dir / "runs.csv")
+    files = {n: (out_dir / n).read_bytes() for n in ("results.json", "runs.csv")}
+    return wall, files, [t.wall_s for t in outcome.timings], outcome.flown
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--runs", type=int, default=50, help="runs per row (default 50)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--workers", type=int, default=2, help="pool processes, and LocalCluster workers")
+    p.add_argument("--out", help="write each engine's results.json and runs.csv under this directory")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="fly each engine this many times, alternating (pool, dask, dask, pool, ...), so that "
+                   "a change in the machine's load falls on both")
+    args = p.parse_args(argv)
+    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="batch_engines_"))
+    engines = {"pool": Where(args.workers), "dask": Where(args.workers, f"local:{args.workers}")}
+    order = [name for k in range(args.repeat)
+             for name in (("pool", "dask") if k % 2 == 0 else ("dask", "pool"))]
+    walls: dict[str, list[float]] = {"pool": [], "dask": []}
+    files: dict[str, dict[str, bytes]] = {}
+    for k, name in enumerate(order):
+        where = engines[name]
+        print(f"[{k + 1}/{len(order)}] flying the paper's batch ({args.runs} runs per row) on "
+              f"{where.describe()} ...", file=sys.stderr)
+        wall, got, per_run, n = fly(where, args.runs, args.seed, out / name)
+        walls[name].append(wall)
+        if files.setdefault(name, got) != got:
+            print(f"{name}: the files differ from its first batch", file=sys.stderr)
+        print(f"{name:4s}: {wall:7.1f} s for {n} runs on {where.describe()} "
+              f"(per-run wall median {statistics.median(per_run):.2f} s, sum {sum(per_run):.1f} s)",
+              flush=True)
+    w_pool, w_dask = statistics.median(walls["pool"]), statistics.median(walls["dask"])
+    if args.repeat > 1:
+        print(f"median of {args.repeat}: pool {w_pool:.1f} s, dask {w_dask:.1f} s")
+    print(f"ratio dask / pool: {w_dask / w_pool:.3f}")
+    same = files["pool"] == files["dask"]
+    print(f"results.json and runs.csv byte-identical: {'yes' if same else 'NO'} (files under {out})")
+    return 0 if same else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
