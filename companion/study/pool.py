@@ -19,6 +19,8 @@ import contextlib
 import logging
 import multiprocessing
 import re
+import signal
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any, TypeVar
@@ -102,6 +104,26 @@ class Opened:
     window: int | None  # None: submit everything at once
 
 
+def _ignore_sigint() -> None:
+    """In a local worker: Ctrl-C is the batch's to handle. A terminal sends SIGINT to the whole
+    process group; this process stops the workers itself, without a traceback from each."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored while local worker processes start, so that they inherit ignoring it
+    (see :func:`_ignore_sigint`); a Ctrl-C in that second is lost, the next one is not."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, before)
+
+
 def _import_distributed() -> Any:
     try:
         import distributed
@@ -133,11 +155,15 @@ def open_executor(where: Where, *, mp_context: str = "spawn") -> Iterator[Opened
         if where.workers == 1:
             yield Opened(InlineExecutor(), 1, 1)  # one at a time: each result is handled as it comes
             return
-        pool = cf.ProcessPoolExecutor(max_workers=where.workers,
+        pool = cf.ProcessPoolExecutor(max_workers=where.workers, initializer=_ignore_sigint,
                                       mp_context=multiprocessing.get_context(mp_context))
         try:
             yield Opened(pool, where.workers, None)
         except BaseException:
+            # Interrupted or stopped: the runs in flight are lost anyway, so the workers (which
+            # ignore SIGINT) are ended now rather than waited for.
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()
             pool.shutdown(wait=False, cancel_futures=True)
             raise
         pool.shutdown(wait=True)
@@ -147,9 +173,10 @@ def open_executor(where: Where, *, mp_context: str = "spawn") -> Iterator[Opened
         n_local = where.local_cluster
         if n_local is not None:
             stack.enter_context(_quiet_local_cluster())
-            cluster = stack.enter_context(distributed.LocalCluster(
-                n_workers=n_local, threads_per_worker=1, processes=True, dashboard_address=":0",
-                silence_logs=logging.ERROR))  # ":0": any free port, never one another cluster holds
+            with _sigint_ignored():  # the nannies and their workers inherit it
+                cluster = stack.enter_context(distributed.LocalCluster(
+                    n_workers=n_local, threads_per_worker=1, processes=True, dashboard_address=":0",
+                    silence_logs=logging.ERROR))  # ":0": any free port, never one another cluster holds
             client = stack.enter_context(distributed.Client(cluster))
         else:
             try:
