@@ -134,18 +134,24 @@ def _import_distributed() -> Any:
 
 
 @contextlib.contextmanager
-def _quiet_local_cluster() -> Iterator[None]:
-    """A LocalCluster's scheduler runs in this process and logs its every step at INFO (and a
-    benign traceback when it closes); that chatter is the cluster's, not the batch's, so it is
-    kept out unless this process logs at INFO or below."""
-    logger = logging.getLogger("distributed")
-    before = logger.level
-    if logging.getLogger().getEffectiveLevel() >= logging.WARNING:
-        logger.setLevel(logging.CRITICAL)
+def _quiet_dask() -> Iterator[None]:
+    """distributed's own logging kept out of a batch's stderr unless this process logs at INFO or
+    below: a LocalCluster's scheduler runs in this process and logs its every step at INFO, and a
+    client logs tracebacks as it closes or loses its scheduler. What the batch needs to say (a
+    lost scheduler, a task given up on) it says itself, in one line."""
+    if logging.getLogger().getEffectiveLevel() < logging.WARNING:
+        yield
+        return
+    names = ["distributed", *(n for n in logging.root.manager.loggerDict if n.startswith("distributed."))]
+    loggers = [logging.getLogger(n) for n in names]  # distributed's config sets some levels of its own
+    before = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL)
     try:
         yield
     finally:
-        logger.setLevel(before)
+        for lg, level in zip(loggers, before, strict=True):
+            lg.setLevel(level)
 
 
 @contextlib.contextmanager
@@ -170,9 +176,9 @@ def open_executor(where: Where, *, mp_context: str = "spawn") -> Iterator[Opened
         return
     distributed = _import_distributed()
     with contextlib.ExitStack() as stack:
+        stack.enter_context(_quiet_dask())
         n_local = where.local_cluster
         if n_local is not None:
-            stack.enter_context(_quiet_local_cluster())
             with _sigint_ignored():  # the nannies and their workers inherit it
                 cluster = stack.enter_context(distributed.LocalCluster(
                     n_workers=n_local, threads_per_worker=1, processes=True, dashboard_address=":0",
