@@ -54,3 +54,10 @@ mission:
   battery_rtl_fraction: 0.25
   fix_safety_params: false
   log_dir: /var/log/beacon-search
+web:                          # the operator's page (README "The operator's page"): read-only, no internet needed
+  enabled: false              # true: serve it for the mission (its URL is printed and logged)
+  bind: 127.0.0.1             # the companion board only (ssh -L 8080:127.0.0.1:8080 to reach it);
+                              # 0.0.0.0 serves every interface, the ground station's network too
+  port: 8080
+  rate_hz: 4.0                # snapshots pushed per second (the density about once a second)
+  max_clients: 8              # pages open at once; more are refused

@@ -58,3 +58,9 @@ mission:
   on_timeout: rtl
   setpoint_rate_hz: 20.0
   log_dir: logs
+web:                        # the operator's page (README "The operator's page"): read-only, no internet needed
+  enabled: false            # `companion demo` turns it on (and prints its URL); `run` serves it only if true
+  bind: 127.0.0.1           # this machine only; 0.0.0.0 serves every interface
+  port: 8080                # 0: any free port; the demo takes a free one if 8080 is in use
+  rate_hz: 4.0              # snapshots pushed per second (the density about once a second)
+  max_clients: 8            # pages open at once; more are refused

@@ -44,3 +44,7 @@ termination:
   max_sigma_m: 0.5
   max_time_s: 400.0         # t_max = 400 s (Table I)
   min_measurements: 10
+web:                        # the operator's page (README "The operator's page"); `companion paper` simulates
+  enabled: false            # and serves none; `companion demo --config configs/paper.yaml` turns it on
+  bind: 127.0.0.1
+  port: 8080

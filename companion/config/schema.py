@@ -13,6 +13,7 @@ section's ``_check`` method, and rules across sections in :meth:`Config._check`.
 from __future__ import annotations
 
 import dataclasses
+import ipaddress
 import math
 import types
 import typing
@@ -277,6 +278,32 @@ class MissionConfig:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class WebConfig:
+    """The operator's page (:mod:`companion.app.web`): a read-only live view served by the companion.
+
+    Off by default: on a vehicle it is one more listening socket, so it is asked for (``run``);
+    ``companion demo`` turns it on. ``bind`` 127.0.0.1 keeps it to the companion board itself
+    (reach it through an SSH tunnel); 0.0.0.0 serves every interface (the ground station's network).
+    """
+
+    enabled: bool = False
+    bind: str = "127.0.0.1"
+    port: int = num(8080, ge=0, le=65535, doc="TCP port; 0: any free port (the URL is printed)")
+    rate_hz: float = num(4.0, ge=0.5, le=10.0, doc="snapshots pushed to the page per second")
+    max_clients: int = num(8, ge=1, le=64, doc="pages open at once; more are refused (503)")
+
+    def _check(self) -> list[tuple[str, str]]:
+        if self.bind == "localhost":
+            return []
+        try:
+            ipaddress.ip_address(self.bind)
+        except ValueError:
+            return [("bind", f"must be an IP address (127.0.0.1: this machine only, 0.0.0.0: every "
+                             f"interface, ::1, ::) or localhost, got {self.bind!r}")]
+        return []
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Config:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     area: AreaConfig = field(default_factory=AreaConfig)
@@ -289,6 +316,7 @@ class Config:
     link: LinkConfig = field(default_factory=LinkConfig)
     beacon: BeaconConfig = field(default_factory=BeaconConfig)
     mission: MissionConfig = field(default_factory=MissionConfig)
+    web: WebConfig = field(default_factory=WebConfig)
 
     def _check(self) -> list[tuple[str, str]]:
         """Rules across sections (paths from the root)."""
