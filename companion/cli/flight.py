@@ -23,6 +23,7 @@ from typing import Any
 
 import yaml
 
+from companion.app.exports import write_exports
 from companion.app.mission import Mission, MissionResult, Status
 from companion.app.report import build_report, plot_mission, write_report
 from companion.config import Config, replace_path
@@ -147,7 +148,13 @@ def _finish(res: MissionResult, cfg: Config, out: Path, truth: tuple[float, floa
     report = build_report(res, cfg, truth_ne_m=truth, lat_lon=lat_lon)
     write_report(report, out / "report.json")
     plot_mission(res, cfg, out / "mission.png", truth_ne_m=truth)
+    write_exports(res, cfg, out)  # mission.geojson, mission.kml (WGS-84, needs the origin)
     return report
+
+
+def _outputs(out: Path) -> str:
+    geo = " and mission.geojson/.kml" if (out / "mission.geojson").exists() else ""
+    return f"report        : {out / 'report.json'}, plot {out / 'mission.png'}{geo}"
 
 
 # ------------------------------------------------------------------------------------ run
@@ -171,7 +178,7 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
         status.close()
     report = _finish(res, cfg, out, None, mission)
     print(summarize(report))
-    print(f"report        : {out / 'report.json'}, plot {out / 'mission.png'}")
+    print(_outputs(out))
     return exit_code(report)
 
 
@@ -286,7 +293,7 @@ def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
         print(f"at the mock   : {stats['setpoints_received']} setpoints, {stats['setpoints_non_finite']} "
               f"non-finite, max commanded speed {stats['max_commanded_horizontal_speed_m_s']:.2f} m/s, "
               f"setpoint gap max {gap['max_s'] * 1e3:.0f} ms")
-    print(f"report        : {out / 'report.json'}, plot {out / 'mission.png'}")
+    print(_outputs(out))
     return exit_code(report)
 
 

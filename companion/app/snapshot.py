@@ -1,0 +1,274 @@
+"""A read-only snapshot of a running :class:`~companion.app.mission.Mission` as plain JSON-able data.
+
+What the operator's page (:mod:`companion.app.web`) draws: the search area and obstacles, the
+vehicle's path and position, the setpoint being streamed and the plan ahead, each beacon's
+estimate with its 1-σ ellipse, the target density, the supervisor's state, link health and the
+replans. Only dicts, lists, strings, bools, ints and finite floats (a non-finite value becomes
+``None``), local NED metres with north first, seconds of mission time.
+
+It only reads the mission: nothing here changes a counter, a queue or a trajectory (the
+commanded trajectory is sampled, never advanced: :meth:`Commanded.setpoint` would switch to the
+pending plan, the streamer's job). The web server calls :meth:`Snapshotter.take` from its own
+task a few times a second, the density about once a second, so the cost stays off the setpoint
+stream's path; everything is O(path length) at most, a few milliseconds on a companion board.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from companion.estimation import Estimate
+from companion.maths import bernstein
+from companion.maths.trajectory import Trajectory
+
+if TYPE_CHECKING:
+    from companion.app.mission import Mission
+
+__all__ = ["Snapshotter", "sigma_ellipse_ne"]
+
+MAX_PATH_POINTS = 2000  # longer paths are thinned for the page (every k-th point, the last kept)
+MAX_TRAIL_POINTS = 600  # the estimates' trail likewise
+PLAN_SAMPLES = 40  # points of the plan ahead drawn as a polyline
+DENSITY_SAMPLES = 64  # per axis; the page draws the product f_n(n) f_e(e) as an image
+ELLIPSE_POINTS = 64
+SOLVE_HISTORY = 30  # the last solve times shown as a sparkline
+FRAME_RATE_WINDOW_S = 2.0  # frames/s is averaged over about this long
+
+
+def sigma_ellipse_ne(north_m: float, east_m: float, cov: np.ndarray, n: int = ELLIPSE_POINTS) -> np.ndarray:
+    """The 1-σ ellipse {p : (p - μ)ᵀ Σ⁻¹ (p - μ) = 1} of a 2-D Gaussian as a closed ring ``(n+1, 2)``
+    of (north, east) points, counter-clockwise seen with east to the right and north up (the
+    right-hand rule of GeoJSON, RFC 7946 §3.1.6), first point repeated last.
+
+    With Σ = V diag(λ) Vᵀ (eigh), p(θ) = μ + V diag(√λ) (cos θ, sin θ); a negative eigenvalue
+    (rounding) counts as 0, so a degenerate covariance gives a segment, never NaN.
+    """
+    c = np.asarray(cov, dtype=float).reshape(2, 2)
+    c = 0.5 * (c + c.T)
+    lam, vec = np.linalg.eigh(c)
+    axes = np.sqrt(np.clip(lam, 0.0, None))
+    theta = np.linspace(0.0, 2.0 * math.pi, n + 1)
+    unit = np.vstack([np.cos(theta), np.sin(theta)])  # (2, n+1)
+    pts = (vec @ (axes[:, None] * unit)).T + np.array([north_m, east_m])
+    # orientation: the shoelace sum over (x, y) = (east, north) is > 0 for counter-clockwise
+    x, y = pts[:, 1], pts[:, 0]
+    if float(np.sum(x[:-1] * y[1:] - x[1:] * y[:-1])) < 0.0:
+        pts = pts[::-1].copy()
+    pts[-1] = pts[0]
+    return pts
+
+
+def ellipse_axes(cov: np.ndarray) -> dict[str, float]:
+    """Semi-axes (1 σ) of the covariance and the bearing of the major one (degrees from north
+    towards east, in [0, 180))."""
+    lam, vec = np.linalg.eigh(0.5 * (np.asarray(cov, dtype=float) + np.asarray(cov, dtype=float).T))
+    major = vec[:, 1]
+    bearing = math.degrees(math.atan2(float(major[1]), float(major[0]))) % 180.0
+    return {"major_m": math.sqrt(max(float(lam[1]), 0.0)), "minor_m": math.sqrt(max(float(lam[0]), 0.0)),
+            "major_bearing_deg": bearing}
+
+
+def _finite(x: float | None, digits: int | None = None) -> float | None:
+    if x is None:
+        return None
+    v = float(x)
+    if not math.isfinite(v):
+        return None
+    return v if digits is None else round(v, digits)
+
+
+def _thin(points: list[list[float]], limit: int) -> list[list[float]]:
+    """At most about ``limit`` points, evenly strided, always keeping the last (the newest)."""
+    if len(points) <= limit:
+        return points
+    k = math.ceil(len(points) / limit)
+    out = points[::k]
+    if out[-1] is not points[-1]:
+        out.append(points[-1])
+    return out
+
+
+def _stats_ms(values_s: Sequence[float]) -> dict[str, float] | None:
+    if not values_s:
+        return None
+    a = np.asarray(values_s, dtype=float) * 1e3
+    return {"last": float(a[-1]), "median": float(np.median(a)), "p95": float(np.percentile(a, 95)),
+            "max": float(a.max())}
+
+
+class Snapshotter:
+    """Takes snapshots of one mission; keeps what it converted before (the path, the trail) so
+    that each snapshot converts only what is new, and the density for ``density_period_s``."""
+
+    def __init__(self, mission: Mission, *, density_period_s: float = 1.0) -> None:
+        self.m = mission
+        self.density_period_s = density_period_s
+        self._path: list[list[float]] = []  # (north, east) rounded to cm
+        self._path_seen = 0
+        self._trail: list[list[float]] = []
+        self._trail_seen = 0
+        self._density: dict[str, Any] | None = None
+        self._density_t: float | None = None
+        self._density_n = -1
+        self._frames: list[tuple[float, int]] = []  # (mission time, endpoint frames) for frames/s
+        self.taken = 0
+        self._area = self._area_dict()
+
+    # ------------------------------------------------------------------ the parts
+
+    def _area_dict(self) -> dict[str, Any]:
+        a = self.m.cfg.area
+        return {"north_min_m": a.north_min_m, "north_max_m": a.north_max_m, "east_min_m": a.east_min_m,
+                "east_max_m": a.east_max_m, "safe_distance_m": a.safe_distance_m,
+                "obstacles": [{"north_m": o.north_m, "east_m": o.east_m, "radius_m": o.radius_m}
+                              for o in a.obstacles]}
+
+    def _path_points(self) -> list[list[float]]:
+        src = self.m._path  # appended by the mission at 2 Hz, never rewritten
+        for _t, n, e in src[self._path_seen:]:
+            self._path.append([round(n, 2), round(e, 2)])
+        self._path_seen = len(src)
+        return _thin(self._path, MAX_PATH_POINTS)
+
+    def _trail_points(self) -> list[list[float]]:
+        src = self.m._estimates
+        for _t, n, e, _s in src[self._trail_seen:]:
+            self._trail.append([round(n, 3), round(e, 3)])
+        self._trail_seen = len(src)
+        return _thin(self._trail, MAX_TRAIL_POINTS)
+
+    def _vehicle(self) -> dict[str, Any] | None:
+        p = self.m.track.last
+        if p is None:
+            return None
+        return {"t_s": _finite(p.time_s, 3), "north_m": _finite(p.north_m, 3), "east_m": _finite(p.east_m, 3),
+                "down_m": _finite(p.down_m, 3), "vn_m_s": _finite(p.vn_m_s, 3),
+                "ve_m_s": _finite(p.ve_m_s, 3), "speed_m_s": _finite(math.hypot(p.vn_m_s, p.ve_m_s), 3)}
+
+    def _active(self, t: float) -> Trajectory | None:
+        """The trajectory the streamer samples at ``t`` (the pending one once its start came)."""
+        c = self.m.commanded
+        pending, current = c.pending, c.current
+        return pending if pending is not None and t >= pending.t0_s else current
+
+    def _setpoint_and_plan(self, t: float) -> tuple[dict[str, Any] | None, list[list[float]]]:
+        traj = self._active(t)
+        if traj is None:
+            return None, []
+        s = traj.sample(t)
+        p = self.m.commanded.clamp_ne(s.position_ne_m)  # what the streamer sends: inside the box
+        setpoint = {"north_m": _finite(p[0], 3), "east_m": _finite(p[1], 3), "down_m": _finite(s.down_m, 3),
+                    "vn_m_s": _finite(s.velocity_ne_m_s[0], 3), "ve_m_s": _finite(s.velocity_ne_m_s[1], 3),
+                    "streaming": bool(self.m._streaming)}
+        plan: list[list[float]] = []
+        t0 = max(t, traj.t0_s)
+        if traj.tf_s > t0:
+            ts = np.linspace(t0, traj.tf_s, PLAN_SAMPLES)
+            pts = bernstein.evaluate(traj.control_points, ts, traj.t0_s, traj.tf_s)
+            if np.all(np.isfinite(pts)):
+                plan = np.round(pts, 2).tolist()
+        return setpoint, plan
+
+    def _beacon(self, beacon_id: int, est: Estimate) -> dict[str, Any]:
+        cov = np.asarray(est.cov, dtype=float)
+        finite = bool(np.all(np.isfinite(cov)))
+        ring = sigma_ellipse_ne(est.north_m, est.east_m, cov) if finite else None
+        lat, lon = self.m.latlon(est.north_m, est.east_m)
+        return {
+            "id": beacon_id,
+            "north_m": _finite(est.north_m), "east_m": _finite(est.east_m), "sigma_m": _finite(est.sigma_m),
+            "cov": [[_finite(cov[0, 0]), _finite(cov[0, 1])], [_finite(cov[1, 0]), _finite(cov[1, 1])]],
+            "axes": ellipse_axes(cov) if finite else None,
+            "ellipse": [] if ring is None else np.round(ring, 4).tolist(),
+            "lat": lat, "lon": lon,
+            "n_measurements": est.n_measurements, "converged": est.converged, "ambiguous": est.ambiguous,
+            "alternative_ne": None if est.alternative_ne is None else [float(x) for x in est.alternative_ne],
+            "rejected": est.rejected, "t_s": _finite(est.time_s, 3),
+        }
+
+    def _density_dict(self, t: float) -> dict[str, Any] | None:
+        """The target density (per-axis marginals on the planner's domain), about once a second:
+        recomputed only when the period passed and new estimates came."""
+        h = self.m.history
+        fresh = self._density_t is not None and t - self._density_t < self.density_period_s
+        if self._density is not None and (fresh or len(h) == self._density_n):
+            return self._density
+        d = h.density()
+        gn = np.linspace(d.north.lo_m, d.north.hi_m, DENSITY_SAMPLES)
+        ge = np.linspace(d.east.lo_m, d.east.hi_m, DENSITY_SAMPLES)
+        fn, fe = d.north.pdf(gn), d.east.pdf(ge)
+        if not (np.all(np.isfinite(fn)) and np.all(np.isfinite(fe))):
+            return self._density
+        self._density = {"north_m": [d.north.lo_m, d.north.hi_m], "east_m": [d.east.lo_m, d.east.hi_m],
+                         "f_north": np.round(np.clip(fn, 0.0, None), 6).tolist(),
+                         "f_east": np.round(np.clip(fe, 0.0, None), 6).tolist(),
+                         "n_estimates": d.n_estimates, "order": d.order, "t_s": round(t, 3)}
+        self._density_t, self._density_n = t, len(h)
+        return self._density
+
+    def _link(self, t: float) -> dict[str, Any] | None:
+        link = self.m.link
+        if link is None:
+            return None
+        st = link.endpoint.stats
+        self._frames.append((t, st.frames))
+        while len(self._frames) > 2 and t - self._frames[0][0] > FRAME_RATE_WINDOW_S:
+            self._frames.pop(0)
+        (t0, f0) = self._frames[0]
+        rate = (st.frames - f0) / (t - t0) if t > t0 else None
+        hb = link.autopilot
+        age = None if hb is None else self.m.clock() - hb.received_s  # stamped with the mission's clock
+        return {"state": link.state.value, "frames": st.frames, "frames_per_s": _finite(rate, 1),
+                "bad_frames": st.bad_frames, "sent_frames": st.sent_frames,
+                "heartbeat_age_s": _finite(age, 2),
+                "autopilot": None if hb is None else {"system": hb.system, "component": hb.component,
+                                                      "armed": hb.armed, "custom_mode": hb.custom_mode},
+                "flavour": None if self.m.ap is None else self.m.ap.flavour.value}
+
+    def _replans(self) -> dict[str, Any]:
+        c = self.m.counters
+        solves = list(self.m.replanner.solve_times_s)
+        return {"count": c.replans, "failures": c.planner_failures, "late": c.late_solves,
+                "consecutive_failures": self.m.replanner.consecutive_failures,
+                "solve_ms": _stats_ms(solves),
+                "recent_ms": [round(s * 1e3, 1) for s in solves[-SOLVE_HISTORY:]],
+                "late_solve_ms": self.m.cfg.mission.late_solve_s * 1e3}
+
+    # ------------------------------------------------------------------ the snapshot
+
+    def take(self) -> dict[str, Any]:
+        """Everything the page shows, now."""
+        m = self.m
+        t = m.now()
+        sup = m.sup
+        est = m.estimator.estimate()
+        setpoint, plan = self._setpoint_and_plan(t)
+        start = sup.search_start_s
+        self.taken += 1
+        return {
+            "seq": self.taken,
+            "t_s": round(t, 3),
+            "state": sup.state.value,
+            "hold_cause": None if sup.cause is None else sup.cause.value,
+            "search_s": None if start is None else round(t - start, 2),
+            "localized": m.localized_at is not None,
+            "reason": m._reason,
+            "area": self._area,
+            "origin_lla": None if m.origin is None else list(m.origin),
+            "vehicle": self._vehicle(),
+            "path": self._path_points(),
+            "setpoint": setpoint,
+            "plan": plan,
+            "beacons": [] if est is None else [self._beacon(0, est)],
+            "trail": self._trail_points(),
+            "density": self._density_dict(t),
+            "link": self._link(t),
+            "replans": self._replans(),
+            "counters": dict(vars(m.counters)),
+            "termination": {"radius_m": m.cfg.termination.radius_m,
+                            "max_sigma_m": m.cfg.termination.max_sigma_m},
+        }
