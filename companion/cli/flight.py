@@ -4,22 +4,28 @@
 ``--set key=value``); ``demo`` starts the bundled mock autopilot and beacon (``sitl-mock``) as a
 subprocess on loopback and runs a whole mission against it over real UDP; ``bench stream`` runs
 such a mission and reads, at the mock, the gaps between setpoints and between heartbeats.
+
+The operator's page (:mod:`companion.app.web`, ``web.enabled``) is served on the mission's event
+loop for the time of the mission: ``run`` serves it when the config asks, ``demo`` always (unless
+``--set web.enabled=false``) and prints its URL.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import json
+import logging
 import signal
 import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import AsyncIterator, Callable, Iterator
+from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
@@ -29,6 +35,14 @@ from companion.app.report import build_report, plot_mission, write_report
 from companion.config import Config, replace_path
 from companion.errors import CompanionError, ConfigError
 from companion.planning import Planner
+
+if TYPE_CHECKING:
+    from companion.app.web import WebServer
+
+log = logging.getLogger(__name__)
+
+OnWeb = Callable[["WebServer"], None]
+"""Called once the operator's page listens (to print its URL, or to open browsers on it)."""
 
 
 def apply_overrides(cfg: Config, sets: list[str]) -> Config:
@@ -105,10 +119,48 @@ def summarize(report: dict[str, Any]) -> str:
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
-def run_mission(mission: Mission) -> MissionResult:
+@asynccontextmanager
+async def web_page(mission: Mission, on_web: OnWeb | None = None, *,
+                   any_port: bool = False) -> AsyncIterator[WebServer | None]:
+    """The operator's page for the time of the ``async with``, if ``web.enabled`` (else None).
+
+    ``any_port`` (the demo): if the configured port is taken, serve on a free one instead of
+    failing; ``run`` fails, before anything starts, as for any other config it cannot honour.
+    aiohttp is imported only when the page is on.
+    """
+    wc = mission.cfg.web
+    if not wc.enabled:
+        yield None
+        return
+    from companion.app.web import WebServer
+
+    server = WebServer(mission, wc)
+    try:
+        await server.start()
+    except CompanionError as exc:
+        if not any_port or wc.port == 0:
+            raise
+        log.warning("%s; serving the page on a free port instead", exc)
+        server = WebServer(mission, dataclasses.replace(wc, port=0))
+        await server.start()
+    try:
+        if on_web is not None:
+            on_web(server)
+        yield server
+    finally:
+        await server.close()
+
+
+def run_mission(mission: Mission, on_web: OnWeb | None = None, *,
+                web_any_port: bool = False) -> MissionResult:
     """``asyncio.run(mission.run())``, with SIGINT and SIGTERM (systemd stopping the service)
     turned into a stop request: the mission hands the vehicle back to a hover and returns its
-    result, so that the report is written. A second signal cuts the hand-back short."""
+    result, so that the report is written. A second signal cuts the hand-back short.
+
+    The operator's page (``web.enabled``) is served on the same loop around the mission, started
+    before it (a port it cannot have stops start-up) and closed after it, with the final state
+    pushed to the open pages.
+    """
 
     async def main() -> MissionResult:
         loop = asyncio.get_running_loop()
@@ -124,7 +176,8 @@ def run_mission(mission: Mission) -> MissionResult:
         except ValueError:  # not the main thread: no signal handling here
             previous = {}
         try:
-            return await mission.run()
+            async with web_page(mission, on_web, any_port=web_any_port):
+                return await mission.run()
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
@@ -157,6 +210,13 @@ def _outputs(out: Path) -> str:
     return f"report        : {out / 'report.json'}, plot {out / 'mission.png'}{geo}"
 
 
+def print_page_url(prefix: str) -> OnWeb:
+    def on_web(server: WebServer) -> None:
+        print(f"{prefix}: the operator's page is at {server.url}", file=sys.stderr, flush=True)
+
+    return on_web
+
+
 # ------------------------------------------------------------------------------------ run
 
 
@@ -173,7 +233,7 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
     mission = Mission(cfg, log_dir=out, on_status=status)
     print(f"companion: config {args.config}, link {cfg.link.url}, logs in {out}", file=sys.stderr)
     try:
-        res = run_mission(mission)
+        res = run_mission(mission, print_page_url("companion"))
     finally:
         status.close()
     report = _finish(res, cfg, out, None, mission)
@@ -252,11 +312,13 @@ def run_demo_mission(cfg: Config, *, flavour: str, target: tuple[float, float], 
                      out: Path, status: StatusLine | None = None,
                      mock_extra: list[str] | None = None,
                      planner_factory: Callable[[Config], Planner] | None = None,
+                     on_web: OnWeb | None = None,
                      ) -> tuple[dict[str, Any], dict[str, Any] | None]:
     """One mission against a mock subprocess; returns (report, mock stats).
 
     ``planner_factory`` builds the mission's planner from the final config (tests inject
-    failing planners); by default the mission builds its own.
+    failing planners); by default the mission builds its own. With ``web.enabled`` the page is
+    served (on a free port if the configured one is taken) and ``on_web`` called once it listens.
     """
     out.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
@@ -265,7 +327,7 @@ def run_demo_mission(cfg: Config, *, flavour: str, target: tuple[float, float], 
     planner = None if planner_factory is None else planner_factory(cfg)
     mission = Mission(cfg, log_dir=mission_dir(out / "logs"), on_status=status, planner=planner)
     with mock_process(flavour, port, target, seed, sigma, stats_path, mock_extra) as proc:
-        res = run_mission(mission)
+        res = run_mission(mission, on_web, web_any_port=True)
         if proc.poll() is not None and mission.stop_request is None:  # it failed on its own
             log_path = stats_path.with_name("mock_stderr.log")
             tail = log_path.read_text(encoding="utf-8", errors="replace").strip().splitlines()[-3:]
@@ -277,6 +339,7 @@ def run_demo_mission(cfg: Config, *, flavour: str, target: tuple[float, float], 
 
 
 def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
+    cfg = replace_path(cfg, "web.enabled", True)  # the demo shows its page; --set web.enabled=false: none
     cfg = apply_overrides(cfg, args.set or [])
     out = Path(args.out)
     status = StatusLine()
@@ -284,7 +347,8 @@ def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
           f"({args.target[0]:g}, {args.target[1]:g}) m; output in {out}", file=sys.stderr)
     try:
         report, stats = run_demo_mission(cfg, flavour=args.flavour, target=args.target, seed=args.seed,
-                                         sigma=args.sigma, out=out, status=status)
+                                         sigma=args.sigma, out=out, status=status,
+                                         on_web=print_page_url("demo"))
     finally:
         status.close()
     print(summarize(report))
@@ -300,23 +364,19 @@ def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
 # ------------------------------------------------------------------------------------ bench stream
 
 
-def cmd_bench_stream(args: argparse.Namespace, cfg: Config) -> int:
-    out = Path(args.out)
-    print("bench stream: a PX4-flavour mock mission with replanning; gaps measured at the mock",
-          file=sys.stderr)
-    status = StatusLine()
-    try:
-        report, stats = run_demo_mission(cfg, flavour="px4", target=(-25.0, 15.0), seed=args.seed, sigma=0.3,
-                                         out=out, status=status)
-    finally:
-        status.close()
+def bench_stream(cfg: Config, *, seed: int, out: Path, status: StatusLine | None = None,
+                 on_web: OnWeb | None = None) -> dict[str, Any] | None:
+    """One PX4-flavour mock mission with replanning; the setpoint and heartbeat gaps measured at
+    the mock (None if the mock wrote no statistics). ``on_web``: see :func:`run_demo_mission`
+    (benchmarks/web_load.py opens browsers on the page with it)."""
+    report, stats = run_demo_mission(cfg, flavour="px4", target=(-25.0, 15.0), seed=seed, sigma=0.3,
+                                     out=out, status=status, on_web=on_web)
     if stats is None:
-        print("bench stream: the mock wrote no statistics", file=sys.stderr)
-        return 1
+        return None
     period_ms = 1e3 / cfg.mission.setpoint_rate_hz
     gap = stats["setpoint_gap"]
     hb = stats["companion_heartbeat_gap"]
-    result = {
+    return {
         "setpoint_gap_ms": {"median": gap["median_s"] * 1e3, "p99": gap["p99_s"] * 1e3,
                             "max": gap["max_s"] * 1e3},
         "heartbeat_gap_max_s": hb["max_s"],
@@ -327,12 +387,29 @@ def cmd_bench_stream(args: argparse.Namespace, cfg: Config) -> int:
         "nominal_period_ms": period_ms,
         "ratio_max_gap_over_period": gap["max_s"] * 1e3 / period_ms,
         "localized": report["localized"],
+        "log_dir": report["log_dir"],
     }
+
+
+def cmd_bench_stream(args: argparse.Namespace, cfg: Config) -> int:
+    out = Path(args.out)
+    print("bench stream: a PX4-flavour mock mission with replanning; gaps measured at the mock",
+          file=sys.stderr)
+    status = StatusLine()
+    try:
+        result = bench_stream(cfg, seed=args.seed, out=out, status=status)
+    finally:
+        status.close()
+    if result is None:
+        print("bench stream: the mock wrote no statistics", file=sys.stderr)
+        return 1
+    period_ms = result["nominal_period_ms"]
     g = result["setpoint_gap_ms"]
     print(f"setpoint gap: median {g['median']:.1f} ms, p99 {g['p99']:.1f} ms, max {g['max']:.1f} ms "
           f"(nominal {period_ms:.0f} ms; max/nominal {result['ratio_max_gap_over_period']:.2f}) "
           f"over {result['setpoints']} setpoints and {result['replans']} replans")
-    print(f"heartbeat gap: median {hb['median_s']:.3f} s, max {hb['max_s']:.3f} s")
+    print(f"heartbeat gap: median {result['heartbeat_gap_median_s']:.3f} s, "
+          f"max {result['heartbeat_gap_max_s']:.3f} s")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
