@@ -458,3 +458,23 @@ def test_url_names_a_reachable_host() -> None:
                       ("localhost", "http://localhost:8080/")]:
         server.cfg = web_cfg(bind=bind)
         assert server.url == url
+
+
+def test_the_demo_takes_a_free_port_when_its_own_is_taken_and_run_does_not(tmp_path: Path) -> None:
+    from companion.cli.flight import web_page
+
+    mission, _clock = make_mission(tmp_path)
+
+    async def go() -> None:
+        async with serve(mission, web_cfg()) as taken:
+            mission.cfg = replace_path(replace_path(mission.cfg, "web.enabled", True), "web.port", taken.port)
+            async with web_page(mission, any_port=True) as server:  # the demo
+                assert server is not None and server.port not in (None, 0, taken.port)
+            with pytest.raises(CompanionError, match="cannot listen"):
+                async with web_page(mission):  # run
+                    pass
+        mission.cfg = replace_path(mission.cfg, "web.enabled", False)
+        async with web_page(mission) as none:
+            assert none is None
+
+    run(go())

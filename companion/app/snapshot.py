@@ -115,6 +115,7 @@ class Snapshotter:
         self._density_t: float | None = None
         self._density_n = -1
         self._frames: list[tuple[float, int]] = []  # (mission time, endpoint frames) for frames/s
+        self._beacon_of: tuple[Estimate, dict[str, Any]] | None = None  # the estimator's last, converted
         self.taken = 0
         self._area = self._area_dict()
 
@@ -174,11 +175,15 @@ class Snapshotter:
         return setpoint, plan
 
     def _beacon(self, beacon_id: int, est: Estimate) -> dict[str, Any]:
+        """The estimate, its ellipse and lat/lon; converted once per estimate (a new one comes
+        with each accepted measurement, 2 Hz, and the snapshots come faster)."""
+        if self._beacon_of is not None and self._beacon_of[0] is est:
+            return self._beacon_of[1]
         cov = np.asarray(est.cov, dtype=float)
         finite = bool(np.all(np.isfinite(cov)))
         ring = sigma_ellipse_ne(est.north_m, est.east_m, cov) if finite else None
         lat, lon = self.m.latlon(est.north_m, est.east_m)
-        return {
+        out = {
             "id": beacon_id,
             "north_m": _finite(est.north_m), "east_m": _finite(est.east_m), "sigma_m": _finite(est.sigma_m),
             "cov": [[_finite(cov[0, 0]), _finite(cov[0, 1])], [_finite(cov[1, 0]), _finite(cov[1, 1])]],
@@ -189,6 +194,8 @@ class Snapshotter:
             "alternative_ne": None if est.alternative_ne is None else [float(x) for x in est.alternative_ne],
             "rejected": est.rejected, "t_s": _finite(est.time_s, 3),
         }
+        self._beacon_of = (est, out)
+        return out
 
     def _density_dict(self, t: float) -> dict[str, Any] | None:
         """The target density (per-axis marginals on the planner's domain), about once a second:
