@@ -478,3 +478,25 @@ def test_the_demo_takes_a_free_port_when_its_own_is_taken_and_run_does_not(tmp_p
             assert none is None
 
     run(go())
+
+
+def test_a_failing_snapshot_is_logged_and_the_server_goes_on(tmp_path: Path,
+                                                             caplog: pytest.LogCaptureFixture) -> None:
+    mission, _clock = make_mission(tmp_path)
+
+    def broken() -> dict[str, Any]:
+        raise ZeroDivisionError("a bug in the snapshot")
+
+    async def go() -> tuple[int, bool]:
+        async with serve(mission, web_cfg(rate_hz=10.0)) as server, aiohttp.ClientSession() as http:
+            server.snapshots.take = broken  # type: ignore[method-assign]
+            async with http.get(server.url + "snapshot.json") as r:
+                status = r.status
+            async with http.ws_connect(server.url + "ws") as ws:
+                await asyncio.sleep(0.5)  # a few ticks, each failing
+                alive = not ws.closed
+            return status, alive
+
+    status, alive = run(go())
+    assert status == 500 and alive
+    assert "web: snapshot failed" in caplog.text and "a bug in the snapshot" in caplog.text

@@ -174,8 +174,8 @@ class WebServer:
                 await self._ticker
             self._ticker = None
         self.final = True
-        if self._clients:
-            text = self._take()
+        text = self._safe_take() if self._clients else None
+        if text is not None:
             for c in list(self._clients):
                 c.offer(text)
             with contextlib.suppress(TimeoutError):
@@ -211,12 +211,20 @@ class WebServer:
         self._latest = (asyncio.get_running_loop().time(), text)
         return text
 
-    def _latest_text(self) -> str:
+    def _safe_take(self) -> str | None:
+        """:meth:`_take`, or None if it failed: a snapshot bug must never reach the mission."""
+        try:
+            return self._take()
+        except Exception:
+            log.exception("web: snapshot failed")
+            return None
+
+    def _latest_text(self) -> str | None:
         """The latest snapshot, taken anew only if it is older than one period (so that the
-        requests of /snapshot.json cannot take them faster than ``rate_hz``)."""
+        requests of /snapshot.json cannot take them faster than ``rate_hz``); None if that failed."""
         now = asyncio.get_running_loop().time()
         if self._latest is None or now - self._latest[0] >= self.period_s:
-            return self._take()
+            return self._safe_take()
         return self._latest[1]
 
     async def _tick(self) -> None:
@@ -228,10 +236,8 @@ class WebServer:
             if not self._clients:
                 next_t = loop.time()  # nobody is looking: take none, and start afresh
                 continue
-            try:
-                text = self._take()
-            except Exception:  # a snapshot bug must never reach the mission: log it, skip the tick
-                log.exception("web: snapshot failed")
+            text = self._safe_take()
+            if text is None:  # logged; skip the tick
                 continue
             for c in list(self._clients):
                 if c.offer(text):
@@ -245,14 +251,17 @@ class WebServer:
                             headers={"Cache-Control": "no-store"})
 
     async def _snapshot_json(self, _request: web.Request) -> web.Response:
-        return web.Response(text=self._latest_text(), content_type="application/json",
-                            headers={"Cache-Control": "no-store"})
+        text = self._latest_text()
+        if text is None:
+            raise web.HTTPInternalServerError(text="snapshot failed (see the companion's log)")
+        return web.Response(text=text, content_type="application/json", headers={"Cache-Control": "no-store"})
 
     async def _websocket(self, request: web.Request) -> web.StreamResponse:
         if len(self._clients) >= self.cfg.max_clients:
             self.refused += 1
             raise web.HTTPServiceUnavailable(text=f"at most {self.cfg.max_clients} pages (web.max_clients)")
-        ws = web.WebSocketResponse(heartbeat=WS_HEARTBEAT_S, max_msg_size=4096)
+        # no permessage-deflate: it would compress the same snapshot once per page, on this loop
+        ws = web.WebSocketResponse(heartbeat=WS_HEARTBEAT_S, max_msg_size=4096, compress=False)
         await ws.prepare(request)
         client = _Client(ws, request.remote or "?")
         self._clients.add(client)
@@ -261,7 +270,9 @@ class WebServer:
         self._pumps.add(pump)
         pump.add_done_callback(self._pumps.discard)
         try:
-            client.offer(self._latest_text())  # the page gets a picture at once
+            first = self._latest_text()
+            if first is not None:
+                client.offer(first)  # the page gets a picture at once
             async for msg in ws:  # read-only: whatever the page sends is dropped
                 if msg.type is WSMsgType.ERROR:
                     break
