@@ -371,7 +371,7 @@ def bench_stream(cfg: Config, *, seed: int, out: Path, status: StatusLine | None
     (benchmarks/web_load.py opens browsers on the page with it)."""
     report, stats = run_demo_mission(cfg, flavour="px4", target=(-25.0, 15.0), seed=seed, sigma=0.3,
                                      out=out, status=status, on_web=on_web)
-    if stats is None:
+    if stats is None or stats["setpoint_gap"]["max_s"] is None:  # no stats, or no two setpoints
         return None
     period_ms = 1e3 / cfg.mission.setpoint_rate_hz
     gap = stats["setpoint_gap"]
@@ -401,7 +401,8 @@ def cmd_bench_stream(args: argparse.Namespace, cfg: Config) -> int:
     finally:
         status.close()
     if result is None:
-        print("bench stream: the mock wrote no statistics", file=sys.stderr)
+        print("bench stream: the mock wrote no statistics, or received fewer than two setpoints",
+              file=sys.stderr)
         return 1
     period_ms = result["nominal_period_ms"]
     g = result["setpoint_gap_ms"]
