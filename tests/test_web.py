@@ -104,7 +104,7 @@ def fly_a_circle(mission: Mission, clock: Clock, n: int = 60, seed: int = 3) -> 
         t = mission.now()
         a = 2 * math.pi * k / 40
         pn, pe = 15 * math.cos(a), 15 * math.sin(a)
-        mission.track.add(TrackPoint(t, pn, pe, -ALT, -math.sin(a), math.cos(a), 0.0))
+        mission.search.add_position(TrackPoint(t, pn, pe, -ALT, -math.sin(a), math.cos(a), 0.0))
         mission._path.append((t, pn, pe))
         r = math.sqrt((pn - TARGET[0]) ** 2 + (pe - TARGET[1]) ** 2 + ALT**2) + rng.normal(0, 0.3)
         mission._on_measurement(BeaconMeasurement(system=1, component=158, received_s=clock.t, kind="range",
@@ -188,7 +188,7 @@ def test_snapshot_shows_the_path_estimate_ellipse_density_setpoint_and_link(tmp_
 
     assert len(snap["path"]) == len(mission._path)
     assert snap["path"][-1] == pytest.approx(list(mission._path[-1][1:]), abs=0.01)
-    est = mission.estimator.estimate()
+    est = mission.search.estimate
     assert est is not None
     (b,) = snap["beacons"]
     assert (b["north_m"], b["east_m"], b["sigma_m"]) == (est.north_m, est.east_m, est.sigma_m)
@@ -199,7 +199,7 @@ def test_snapshot_shows_the_path_estimate_ellipse_density_setpoint_and_link(tmp_
     assert radii.max() == pytest.approx(est.sigma_m, rel=1e-3)  # the major semi-axis is the 1-sigma radius
     # the density comes from the estimates and peaks near the target
     d = snap["density"]
-    assert d["n_estimates"] == len(mission.history) > 0
+    assert d["n_estimates"] == len(mission.search.history) > 0
     gn = np.linspace(*d["north_m"], len(d["f_north"]))
     ge = np.linspace(*d["east_m"], len(d["f_east"]))
     assert abs(gn[int(np.argmax(d["f_north"]))] - TARGET[0]) < 5.0
@@ -245,7 +245,7 @@ def test_snapshot_keeps_the_density_for_a_second(tmp_path: Path) -> None:
     fly_a_circle(mission, clock, n=1, seed=9)  # one more estimate, 0.5 s later
     assert snaps.take()["density"] is d1
     clock.t += 1.0
-    assert snaps.take()["density"]["n_estimates"] == len(mission.history)
+    assert snaps.take()["density"]["n_estimates"] == len(mission.search.history)
 
 
 def test_snapshot_thins_a_long_path_and_keeps_the_newest_point(tmp_path: Path) -> None:
@@ -302,7 +302,7 @@ def test_snapshot_json_and_the_websocket_carry_the_same_snapshot(tmp_path: Path)
 
     plain, pushed = run(go())
     for snap in (plain, pushed):
-        assert snap["beacons"][0]["north_m"] == mission.estimator.estimate().north_m  # type: ignore[union-attr]
+        assert snap["beacons"][0]["north_m"] == mission.search.estimate.north_m  # type: ignore[union-attr]
         assert snap["final"] is False
         assert snap["server"]["rate_hz"] == 10.0
 

@@ -200,7 +200,7 @@ class Snapshotter:
     def _density_dict(self, t: float) -> dict[str, Any] | None:
         """The target density (per-axis marginals on the planner's domain), about once a second:
         recomputed only when the period passed and new estimates came."""
-        h = self.m.history
+        h = self.m.search.history
         fresh = self._density_t is not None and t - self._density_t < self.density_period_s
         if self._density is not None and (fresh or len(h) == self._density_n):
             return self._density
@@ -252,7 +252,7 @@ class Snapshotter:
         m = self.m
         t = m.now()
         sup = m.sup
-        est = m.estimator.estimate()
+        est = m.search.estimate
         setpoint, plan = self._setpoint_and_plan(t)
         start = sup.search_start_s
         self.taken += 1
