@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from companion.errors import InputError
-from companion.estimation.types import Innovation, Measurement, RejectReason, UpdateResult
+from companion.estimation.types import Estimate, Innovation, Measurement, RejectReason, UpdateResult
 from companion.maths.measurement import MeasurementModel
 
 NAN = math.nan
@@ -66,6 +66,19 @@ class Counted:
     _rejected_gated: int
     _recoveries: int
     _last: UpdateResult | None
+    _estimate: Estimate | None
+
+    def estimate(self) -> Estimate | None:
+        return self._estimate
+
+    def update(self, measurement: Measurement) -> UpdateResult:
+        """Validate, gate and apply one measurement; the result is also kept as ``last``."""
+        result = self._update(measurement)
+        self._last = result
+        return result
+
+    def _update(self, measurement: Measurement) -> UpdateResult:
+        raise NotImplementedError
 
     @property
     def model(self) -> MeasurementModel:

@@ -83,14 +83,6 @@ class EkfEstimator(Counted):
         """True once the filter runs on its own (after the least-squares bootstrap)."""
         return self._x is not None
 
-    def estimate(self) -> Estimate | None:
-        return self._estimate
-
-    def update(self, measurement: Measurement) -> UpdateResult:
-        result = self._update(measurement)
-        self._last = result
-        return result
-
     def _count(self, result: UpdateResult) -> UpdateResult:
         if result.accepted:
             self._accepted += 1

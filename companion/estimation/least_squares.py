@@ -204,15 +204,7 @@ class LeastSquaresEstimator(Counted):
         """Λ of the marginalised prior (a copy), in 1/m²."""
         return self._prior.lam.copy()
 
-    def estimate(self) -> Estimate | None:
-        return self._estimate
-
     # -- update --------------------------------------------------------------------------------
-
-    def update(self, measurement: Measurement) -> UpdateResult:
-        result = self._update(measurement)
-        self._last = result
-        return result
 
     def _update(self, m: Measurement) -> UpdateResult:
         reason = invalid_reason(self._model, m)
