@@ -47,6 +47,7 @@ def test_the_tree_keeps_its_contracts(tmp_path: Path) -> None:
     ("companion/estimation/least_squares.py", "import asyncio", "pure layers"),
     ("companion/planning/__init__.py", "import companion.app.mission", "companion layers"),
     ("sitl_mock/geo.py", "import companion.errors", "sitl_mock independent of companion"),
+    ("companion/search/pipeline.py", "import aiohttp", "pure layers"),
 ])
 def test_a_wrong_import_breaks_a_contract(tmp_path: Path, module: str, line: str, contract: str) -> None:
     root = _tree(tmp_path)
