@@ -269,7 +269,9 @@ class CompanionReceiver:
 
 def flying_mock(signing: SigningConfig | None) -> MockAutopilot:
     """A PX4-flavour mock hovering at 10 m in OFFBOARD on a position setpoint."""
-    ap = MockAutopilot(MockConfig(flavour=Flavour.PX4, ekf_delay_s=0.5, beacon=None, signing=signing))
+    # ready at boot (no pre-arm delay): the fuzzing starts once it hovers, its boot is not under test
+    ap = MockAutopilot(MockConfig(flavour=Flavour.PX4, ekf_delay_s=0.5, beacon=None, signing=signing,
+                                  ready_after_s=0.0))
     tx = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     if signing is not None:
         tx.signing.secret_key = signing.key
