@@ -37,7 +37,7 @@ Measured on this 2-core box under other load: 718, 769 and 802 KiB (seed 1, thre
 971 KiB (seed 2, over 2.1 minutes). Nearly all of it is bounded structures still filling, seen
 in tracemalloc snapshots (``benchmarks/long_mavlink_mission.py --snapshots 1,3 --nframes 6``):
 the vehicle track (``TRACK_MAXLEN`` = 4000 positions at 272 B each, the TrackPoint and the
-floats pymavlink unpacked, 1.06 MiB when full; LOCAL_POSITION_NED is asked for at 20 Hz, ~17 Hz
+floats pymavlink unpacked, 1.04 MiB when full; LOCAL_POSITION_NED is asked for at 20 Hz, ~17 Hz
 arrive, so it fills in ~4 minutes and about half of it comes in these two minutes), the density
 history (600 estimates), the Bernstein elevation matrices (an lru_cache) for each new order
 until the density's order reaches ``density.max_order``; then the mission's path and estimate
