@@ -558,6 +558,7 @@ class LongRun:
     wall_s: float
     traced_peak_kib: float
     snapshots: list[tuple[float, tracemalloc.Snapshot]] = field(default_factory=list)
+    traced: bool = True  # tracemalloc was on (else the traced figures are 0)
 
     @property
     def ok(self) -> bool:
@@ -611,13 +612,20 @@ def run_long_mission(minutes: float, out: Path, *, seed: int = 1, target: tuple[
     audit = audit_logs(log_dir, cfg.link.system_id, cfg.link.component_id)
     checks = check_search(report, cfg, sampler.samples) + check_logs(report, audit)
     return LongRun(report=report, stats=stats, cfg=cfg, samples=sampler.samples, audit=audit,
-                   checks=checks, wall_s=wall, traced_peak_kib=peak / 1024, snapshots=sampler.snapshots)
+                   checks=checks, wall_s=wall, traced_peak_kib=peak / 1024, snapshots=sampler.snapshots,
+                   traced=trace)
 
 
 def summary_lines(run: LongRun, minutes: float, half_width_min: float = 1.0) -> Iterator[str]:
+    if not run.traced:
+        half_width_min = 0.0  # nothing to take the least of: the samples nearest the two minutes
     g = growth(run.samples, minutes / 2, minutes, half_width_min)
     if g is None:
         yield "growth: too few samples"
+    elif not run.traced:
+        yield (f"growth, minute {g['from_min']:.1f} -> {g['to_min']:.1f}: RSS "
+               f"{g.get('rss_mib', math.nan):+.1f} MiB, mock RSS {g.get('mock_rss_mib', math.nan):+.1f} MiB "
+               "(tracemalloc off)")
     else:
         per_meas = g["traced_kib"] * 1024 / g["accepted"] if g["accepted"] else math.nan
         per_frame = g["traced_kib"] * 1024 / g["frames"] if g["frames"] else math.nan
