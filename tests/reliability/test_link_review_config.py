@@ -74,6 +74,17 @@ def test_the_working_neighbours_are_accepted(config: dict[str, Any]) -> None:
     config_from_dict(config)
 
 
-@pytest.mark.parametrize("path", sorted((REPO / "configs").glob("*.yaml")), ids=lambda p: p.name)
+STUDY_SPECS = {"sweep_example.yaml"}  # a study spec (companion study), not a mission config
+CONFIGS = sorted(p for p in (REPO / "configs").glob("*.yaml") if p.name not in STUDY_SPECS)
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
 def test_every_bundled_config_still_loads(path: Path) -> None:
     load_config(path)
+
+
+def test_the_bundled_study_spec_loads_as_a_study() -> None:
+    from companion.study.spec import load_study
+
+    for name in STUDY_SPECS:
+        load_study(REPO / "configs" / name)
