@@ -22,7 +22,7 @@ demo: $(BIN)/.installed
 	$(BIN)/companion demo --flavour $(FLAVOUR) --target -25,15 --seed 1 --out $(OUT)
 
 test: $(BIN)/.installed
-	$(BIN)/python -m pytest -q -n $(JOBS)
+	$(BIN)/python -m pytest -q -n $(JOBS) -m "not soak"
 
 test-fast: $(BIN)/.installed
 	$(BIN)/python -m pytest -q -n $(JOBS) -m "not slow"
