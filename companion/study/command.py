@@ -35,12 +35,19 @@ def _err(prog: str, msg: str) -> None:
     print(f"{prog}: {msg}", file=sys.stderr)
 
 
-def check_counts(prog: str, runs: int | None, seed: int | None) -> bool:
+def batch_where(prog: str, runs: int | None, seed: int | None, workers: int | None,
+                scheduler: str | None) -> Where | None:
+    """Where a batch runs, from its command-line options; None (the reason on stderr) when
+    ``--runs``, ``--seed``, ``--workers`` or ``--scheduler`` is refused."""
     for name, value, least in (("--runs", runs, 1), ("--seed", seed, 0)):
         if value is not None and value < least:
             _err(prog, f"{name} must be >= {least}, got {value}")
-            return False
-    return True
+            return None
+    try:
+        return parse_where(workers, scheduler, os.cpu_count() or 1)
+    except ValueError as exc:
+        _err(prog, str(exc))
+        return None
 
 
 def missions_text(study: Study) -> str:
@@ -100,12 +107,8 @@ def study_command(*, spec: str, runs: int | None, seed: int | None, out: str | N
                   progress: bool = True, echo: Callable[[str], None] = print) -> int:
     """``companion study``: 0 when every run finished without raising, 1 when some raised."""
     prog = "companion study"
-    if not check_counts(prog, runs, seed):
-        return 2
-    try:
-        where = parse_where(workers, scheduler, os.cpu_count() or 1)
-    except ValueError as exc:
-        _err(prog, str(exc))
+    where = batch_where(prog, runs, seed, workers, scheduler)
+    if where is None:
         return 2
     try:
         study = load_study(spec, config=config, default_config=DEFAULT_CONFIG, runs=runs, seed=seed)

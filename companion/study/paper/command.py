@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import logging
-import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
 from companion.config.loader import load_config
-from companion.study.command import EXIT_INTERRUPTED, announce, check_counts, failures_text, fly_batch
+from companion.study.command import EXIT_INTERRUPTED, announce, batch_where, failures_text, fly_batch
 from companion.study.engine import already_done
 from companion.study.journal import JournalMismatch
 from companion.study.outputs import git_commit
@@ -18,7 +17,6 @@ from companion.study.paper.outputs import write_outputs
 from companion.study.paper.records import RunRecord
 from companion.study.paper.runner import paper_batch, paper_outcome
 from companion.study.paper.summary import check_claims, format_table
-from companion.study.pool import parse_where
 
 log = logging.getLogger(__name__)
 
@@ -45,12 +43,8 @@ def run_command(*, config: str | None, runs: int, seed: int, workers: int | None
                 fresh: bool = False, echo: Callable[[str], None] = print) -> int:
     """``companion paper``: run, print the table (and the checks), write the files."""
     prog = "companion paper"
-    if not check_counts(prog, runs, seed):
-        return 2
-    try:
-        where = parse_where(workers, scheduler, os.cpu_count() or 1)
-    except ValueError as exc:
-        print(f"{prog}: {exc}", file=sys.stderr)
+    where = batch_where(prog, runs, seed, workers, scheduler)
+    if where is None:
         return 2
     cfg_path = config if config is not None else str(PAPER_CONFIG)
     base = load_config(cfg_path)
