@@ -175,10 +175,16 @@ def open_executor(where: Where, *, mp_context: str = "spawn") -> Iterator[Opened
         pool.shutdown(wait=True)
         return
     distributed = _import_distributed()
+    import dask.config as dask_config  # present wherever distributed is
     with contextlib.ExitStack() as stack:
         stack.enter_context(_quiet_dask())
         n_local = where.local_cluster
         if n_local is not None:
+            # The workers' statistical profiler (a thread taking the GIL every 10 ms to walk the
+            # stack, for the dashboard's profile page) slowed each mission by about a fifth on
+            # this 2-core machine; a batch has no use for it, so the clusters started here run
+            # without it. A cluster of the user's own keeps its own configuration.
+            stack.enter_context(dask_config.set({"distributed.worker.profile.enabled": False}))
             with _sigint_ignored():  # the nannies and their workers inherit it
                 cluster = stack.enter_context(distributed.LocalCluster(
                     n_workers=n_local, threads_per_worker=1, processes=True, dashboard_address=":0",
