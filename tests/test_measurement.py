@@ -21,6 +21,8 @@ from companion.maths.measurement import (
 
 RANGE = RangeModel(sigma_m=0.5, max_range_m=200.0)
 RSS = RssModel(p0_dbm=-40.0, path_loss_exponent=2.0, d0_m=1.0, sigma_db=2.0, max_range_m=200.0)
+RSS_UNKNOWN = RssModel(p0_dbm=-40.0, path_loss_exponent=2.0, d0_m=1.0, sigma_db=2.0, max_range_m=200.0,
+                       p0_spread_db=6.0, path_loss_exponent_spread=0.5)
 MODELS: list[MeasurementModel] = [RANGE, RSS]
 
 coord = st.floats(min_value=-100.0, max_value=100.0, allow_nan=False)
@@ -136,6 +138,15 @@ def test_rss_inversion_formula() -> None:
         # prediction at max range is -40 - 20 log10(200) = -86.0 dBm; 4 sigma fade allowed
         (RSS, -93.9, True),
         (RSS, -94.2, False),
+        # stronger than P0 + 30 dB (-10 dBm): not this beacon at any range, though under +30 dBm
+        (RSS, -10.5, True),
+        (RSS, -9.5, False),
+        (RSS, 25.0, False),
+        # with P0 and n unknown (spreads 6 dB, 0.5) the edge is at the weakest prior corner,
+        # 3 spreads out: -40 - 18 - 10 * 3.5 * log10(200) - 8 = -146.5 dBm
+        (RSS_UNKNOWN, -146.0, True),
+        (RSS_UNKNOWN, -147.0, False),
+        (RSS_UNKNOWN, -9.5, False),
     ],
 )
 def test_rejection_table(model: MeasurementModel, z: float, ok: bool) -> None:
@@ -173,6 +184,10 @@ def test_range_model_validation(kwargs: dict[str, float]) -> None:
         {"d0_m": -1.0},
         {"sigma_db": 0.0},
         {"max_range_m": 0.5},  # not beyond d0
+        {"p0_spread_db": -1.0},
+        {"p0_spread_db": math.nan},
+        {"path_loss_exponent_spread": -0.1},
+        {"path_loss_exponent_spread": math.inf},
     ],
 )
 def test_rss_model_validation(change: dict[str, float]) -> None:
@@ -225,3 +240,39 @@ def test_horizontal_range_from_slant_rejects_bad_input() -> None:
         horizontal_range_from_slant(-1.0, 1.0)
     with pytest.raises(ValueError):
         horizontal_range_from_slant(5.0, math.inf)
+
+
+@settings(max_examples=100, deadline=None)
+@given(sn=coord, se=coord, h=altitude, tn=coord, te=coord,
+       p0=st.floats(min_value=-90.0, max_value=0.0), n=st.floats(min_value=1.0, max_value=5.0))
+def test_full_jacobian_matches_finite_differences(
+    sn: float, se: float, h: float, tn: float, te: float, p0: float, n: float
+) -> None:
+    """∂z/∂[north, east, P0, n] of the extended RSS state, against central differences."""
+    sensor = np.array([[sn, se, -h]])
+    theta = np.array([tn, te, p0, n])
+
+    def z(t: np.ndarray) -> float:
+        return float(RSS.predict_with(sensor, t[:2], t[2], t[3])[0])
+
+    jac = RSS.jacobian_full_many(sensor, theta[:2], p0, n)[0]
+    num = np.empty(4)
+    for i in range(4):
+        d = np.zeros(4)
+        d[i] = 1e-6
+        num[i] = (z(theta + d) - z(theta - d)) / 2e-6
+    np.testing.assert_allclose(jac, num, rtol=1e-5, atol=1e-6)
+    # with the model's own P0 and n the position columns are the 2-D Jacobian
+    np.testing.assert_allclose(
+        RSS.jacobian_full_many(sensor, theta[:2], RSS.p0_dbm, RSS.path_loss_exponent)[0, :2],
+        RSS.jacobian(sensor[0], theta[:2]), rtol=1e-12)
+
+
+def test_spreads_default_to_known_and_replace_keeps_them() -> None:
+    assert not RSS.unknown_p0 and not RSS.unknown_path_loss_exponent
+    assert RSS_UNKNOWN.unknown_p0 and RSS_UNKNOWN.unknown_path_loss_exponent
+    other = RSS_UNKNOWN.with_path_loss(-50.0, 3.0)
+    assert (other.p0_dbm, other.path_loss_exponent) == (-50.0, 3.0)
+    assert (other.p0_spread_db, other.path_loss_exponent_spread) == (6.0, 0.5)
+    # known parameters: the "beyond max range" edge is today's
+    assert RSS.min_plausible_dbm == pytest.approx(-40.0 - 20.0 * math.log10(200.0) - 8.0)

@@ -20,6 +20,14 @@ The Jacobians are with respect to the target's north/east (the estimator's unkno
 Jacobian with respect to the sensor's horizontal position is their negative. ``fim.py`` builds
 the Fisher information ``I = Σ Hᵀ H / σ²`` from ``jacobian_many``.
 
+With the path loss unknown (an RSS beacon in the field: the transmitter's power and the terrain),
+P0 and n join the unknowns; the Jacobian with respect to them is::
+
+    ∂z/∂P0 = 1                ∂z/∂n = −10 log10(r / d0)
+
+(:meth:`RssModel.jacobian_full_many`). ``RssModel`` carries the prior spreads of P0 and n
+(``p0_spread_db``, ``path_loss_exponent_spread``; 0 = known exactly); the estimator reads them.
+
 Validation is cheap and allocation-free (``reject_reason`` uses :mod:`math` only) because it
 runs for every incoming measurement.
 """
@@ -27,7 +35,7 @@ runs for every incoming measurement.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
@@ -37,8 +45,10 @@ from companion.errors import InputError
 
 __all__ = [
     "RSS_ABSOLUTE_MAX_DBM",
+    "RSS_ABOVE_P0_MAX_DB",
     "RSS_ABSOLUTE_MIN_DBM",
     "RSS_FADE_MARGIN_SIGMA",
+    "RSS_PRIOR_SPREADS",
     "MeasurementKind",
     "MeasurementModel",
     "RangeModel",
@@ -64,6 +74,14 @@ RSS_ABSOLUTE_MAX_DBM = 30.0
 #: An RSS reading is "beyond max range" when it is weaker than the model's prediction at
 #: ``max_range_m`` by more than this many σ_dB (allowing for fading at the edge of coverage).
 RSS_FADE_MARGIN_SIGMA = 4.0
+
+#: A reading stronger than the nominal P0 by more than this is not a reading of this beacon: it
+#: would put the receiver within d0 · 10^(−30 / (10 n)) of the transmitter (5 cm at n = 2.3).
+RSS_ABOVE_P0_MAX_DB = 30.0
+
+#: With P0 or n unknown, the "beyond max range" edge is taken at the weakest parameters this many
+#: prior spreads away from the nominal ones (P0 − k·spread, n + k·spread).
+RSS_PRIOR_SPREADS = 3.0
 
 _LN10 = math.log(10.0)
 
@@ -251,9 +269,13 @@ class RssModel:
     """Log-distance path loss: z = p0_dbm − 10 n log10(r / d0_m) + N(0, sigma_db²), z in dBm.
 
     ``p0_dbm`` is the received power at the reference distance ``d0_m``; ``r`` is the slant
-    range. Readings are rejected when outside the absolute window
-    [RSS_ABSOLUTE_MIN_DBM, RSS_ABSOLUTE_MAX_DBM] or weaker than the prediction at
-    ``max_range_m`` by more than RSS_FADE_MARGIN_SIGMA·sigma_db ("beyond max range").
+    range. ``p0_spread_db`` and ``path_loss_exponent_spread`` are the 1-σ spreads of Gaussian
+    priors on P0 and n around the nominal values (0: known exactly, the default); the estimator
+    estimates a parameter whose spread is > 0. Readings are rejected when outside the absolute
+    window [RSS_ABSOLUTE_MIN_DBM, RSS_ABSOLUTE_MAX_DBM], stronger than ``p0_dbm`` +
+    RSS_ABOVE_P0_MAX_DB, or weaker than the prediction at ``max_range_m`` (with the weakest
+    parameters within RSS_PRIOR_SPREADS spreads) by more than RSS_FADE_MARGIN_SIGMA·sigma_db
+    ("beyond max range").
     """
 
     p0_dbm: float
@@ -261,6 +283,8 @@ class RssModel:
     d0_m: float
     sigma_db: float
     max_range_m: float
+    p0_spread_db: float = 0.0
+    path_loss_exponent_spread: float = 0.0
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.p0_dbm):
@@ -278,6 +302,10 @@ class RssModel:
             raise ValueError(
                 f"max_range_m ({self.max_range_m:g}) must be greater than d0_m ({self.d0_m:g})"
             )
+        for name in ("p0_spread_db", "path_loss_exponent_spread"):
+            v = getattr(self, name)
+            if not math.isfinite(v) or v < 0.0:
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
 
     @property
     def kind(self) -> MeasurementKind:
@@ -289,9 +317,55 @@ class RssModel:
 
     @property
     def min_plausible_dbm(self) -> float:
-        """Weakest accepted reading: prediction at max_range_m minus the fade margin."""
+        """Weakest accepted reading: prediction at max_range_m minus the fade margin.
+
+        With P0 or n unknown, the prediction uses the weakest parameters within
+        RSS_PRIOR_SPREADS prior spreads (exactly the nominal prediction when both are known).
+        """
         edge = self.from_range(self.max_range_m) - RSS_FADE_MARGIN_SIGMA * self.sigma_db
+        if self.p0_spread_db > 0.0 or self.path_loss_exponent_spread > 0.0:
+            k = RSS_PRIOR_SPREADS
+            weak_n = self.path_loss_exponent + k * self.path_loss_exponent_spread
+            edge = (self.p0_dbm - k * self.p0_spread_db
+                    - 10.0 * weak_n * math.log10(self.max_range_m / self.d0_m)
+                    - RSS_FADE_MARGIN_SIGMA * self.sigma_db)
         return max(edge, RSS_ABSOLUTE_MIN_DBM)
+
+    @property
+    def unknown_p0(self) -> bool:
+        """P0 is estimated (its prior spread is > 0)."""
+        return self.p0_spread_db > 0.0
+
+    @property
+    def unknown_path_loss_exponent(self) -> bool:
+        """n is estimated (its prior spread is > 0)."""
+        return self.path_loss_exponent_spread > 0.0
+
+    def with_path_loss(self, p0_dbm: float, path_loss_exponent: float) -> RssModel:
+        """The same model with other P0 and n (e.g. the estimated ones), spreads kept."""
+        return replace(self, p0_dbm=float(p0_dbm), path_loss_exponent=float(path_loss_exponent))
+
+    def predict_with(
+        self, sensors_ned: ArrayLike, target_ne: ArrayLike, p0_dbm: float, path_loss_exponent: float
+    ) -> FloatArray:
+        """:meth:`predict_many` with the given P0 and n instead of the model's."""
+        _, r = _geometry_many(sensors_ned, target_ne)
+        return p0_dbm - 10.0 * path_loss_exponent * np.log10(r / self.d0_m)
+
+    def jacobian_full_many(
+        self, sensors_ned: ArrayLike, target_ne: ArrayLike, p0_dbm: float, path_loss_exponent: float
+    ) -> FloatArray:
+        """∂z/∂[north, east, P0, n] at the given P0 and n: sensors (N, 3) → (N, 4).
+
+        ∂z/∂t = −10 n / ln 10 · Δᵀ / r², ∂z/∂P0 = 1, ∂z/∂n = −10 log10(r / d0).
+        """
+        del p0_dbm  # z is linear in P0: its Jacobian does not depend on it
+        delta, r = _geometry_many(sensors_ned, target_ne)
+        out = np.empty((len(r), 4))
+        out[:, :2] = (-10.0 * path_loss_exponent / _LN10) * delta / (r * r)[:, None]
+        out[:, 2] = 1.0
+        out[:, 3] = -10.0 * np.log10(r / self.d0_m)
+        return out
 
     def predict(self, sensor_ned: ArrayLike, target_ne: ArrayLike) -> float:
         return self.from_range(max(slant_range(sensor_ned, target_ne), MIN_SLANT_M))
@@ -316,6 +390,11 @@ class RssModel:
             return (
                 f"RSS {z:g} dBm outside the plausible window "
                 f"[{RSS_ABSOLUTE_MIN_DBM:g}, {RSS_ABSOLUTE_MAX_DBM:g}] dBm"
+            )
+        if z > self.p0_dbm + RSS_ABOVE_P0_MAX_DB:
+            return (
+                f"RSS {z:g} dBm above P0 + {RSS_ABOVE_P0_MAX_DB:g} dB "
+                f"({self.p0_dbm + RSS_ABOVE_P0_MAX_DB:g} dBm): not this beacon at any range"
             )
         if z < self.min_plausible_dbm:
             return (
