@@ -5,6 +5,13 @@ of the sensor positions explain a near-straight track almost equally well. The e
 the best candidate and, while there is one, a *distinct* runner-up. :class:`CandidateSearch`
 holds the solve's settings and finds them; it keeps no state between calls (the estimator
 passes the current best, runner-up and prior in and stores what comes back).
+
+A candidate is a state θ (:mod:`companion.estimation.state`): the position, and for RSS with an
+unknown path loss the estimated P0 / n. Distances, the mirror and "distinct" are about the
+position; the parameters of a position seed are the ones that explain the data best there
+(:func:`companion.estimation.state.profile_params`), and with an unknown path loss the seeds also
+include the lowest local minima of that profiled cost on a grid over the search box: the range
+circle of the strongest reading is only as good as the nominal P0 and n it is drawn with.
 """
 
 from __future__ import annotations
@@ -14,24 +21,38 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.estimation.gauss_newton import gauss_newton, total_cost
+from companion.estimation.gauss_newton import gauss_newton, huber_cost, total_cost
+from companion.estimation.state import Prior, StateModel, position_information, profile_params
 from companion.estimation.types import FloatArray
-from companion.maths.measurement import MeasurementModel, horizontal_range_from_slant
 
-__all__ = ["Candidate", "CandidateSearch", "Prior"]
+__all__ = ["GRID_SEEDS_PER_AXIS", "Candidate", "CandidateSearch", "Prior"]
 
-#: The prior as :func:`gauss_newton` takes it: (Λ, η, c) of cost = xᵀΛx − 2ηᵀx + c.
-Prior = tuple[FloatArray, FloatArray, float]
+#: With an unknown path loss, the profiled cost is evaluated on this many points per axis of the
+#: search box (16 × 16: 6 m apart over the default 70 m area plus 10 m margins).
+GRID_SEEDS_PER_AXIS = 16
 
 
 @dataclass(slots=True)
 class Candidate:
-    """A local minimum of the cost: position, cost, information Jᵀ W J + Λ, solver converged."""
+    """A local minimum of the cost: state θ, cost, information Jᵀ W J + Λ, solver converged.
+
+    ``at_bound``: the position sits on the search box's edge, pulled outwards by the data.
+    """
 
     x: FloatArray
     cost: float
     info: FloatArray
     converged: bool
+    at_bound: bool = False
+
+    @property
+    def position(self) -> FloatArray:
+        return self.x[:2]
+
+    @property
+    def position_info(self) -> FloatArray:
+        """The position's information with the path-loss parameters marginalised."""
+        return position_information(self.info)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -45,7 +66,7 @@ class CandidateSearch:
     and the best three distinct ones are refined.
     """
 
-    model: MeasurementModel
+    state: StateModel
     huber_k: float
     ambiguity_chi2: float
     merge_distance_m: float
@@ -57,7 +78,7 @@ class CandidateSearch:
     ) -> Candidate:
         """Gauss–Newton from ``x0`` (``max_iter`` iterations, default the estimator's)."""
         r = gauss_newton(
-            self.model,
+            self.state,
             sensors,
             z,
             x0,
@@ -65,19 +86,20 @@ class CandidateSearch:
             prior=prior,
             max_iter=self.max_iter if max_iter is None else max_iter,
         )
-        return Candidate(x=r.x, cost=r.cost, info=r.info, converged=r.converged)
+        return Candidate(x=r.x, cost=r.cost, info=r.info, converged=r.converged, at_bound=r.at_bound)
 
     def distinct(self, best: Candidate, other: FloatArray) -> bool:
-        """``other`` is a different explanation, not a point of best's own basin.
+        """``other`` (a state or a position) is a different explanation, not of best's own basin.
 
         Farther than merge_distance_m, and outside best's local confidence region:
         dᵀ I_best d > ambiguity_chi2 (in a quadratic basin that is where Δcost would exceed the
         threshold; a rival with a lower cost there is a second basin, e.g. the mirror image).
+        d and I_best are the position's (its information with the parameters marginalised).
         """
-        d = other - best.x
+        d = other[:2] - best.x[:2]
         return bool(
             np.hypot(d[0], d[1]) > self.merge_distance_m
-            and float(d @ best.info @ d) > self.ambiguity_chi2
+            and float(d @ best.position_info @ d) > self.ambiguity_chi2
         )
 
     def warm(
@@ -110,22 +132,70 @@ class CandidateSearch:
         The mirror image of the best fix across the principal axis of the sensor positions is
         always a contender, even where it is not a local minimum of its own (a flat valley).
         """
-        mirrored = centre + (2.0 * np.outer(axis, axis) - np.eye(2)) @ (best.x - centre)
+        mirrored = centre + (2.0 * np.outer(axis, axis) - np.eye(2)) @ (best.x[:2] - centre)
         if self.distinct(best, mirrored) and (
             alt is None or not alt.cost - best.cost < self.ambiguity_chi2
         ):
-            cost = total_cost(self.model, sensors, z, mirrored, huber_k=self.huber_k, prior=prior)
+            # the mirror keeps the best's path loss: it sees the same ranges
+            mirrored = self.state.clip(self.state.with_position(best.x, mirrored))
+            cost = total_cost(self.state, sensors, z, mirrored, huber_k=self.huber_k, prior=prior)
             if cost - best.cost < self.ambiguity_chi2:
                 return Candidate(x=mirrored, cost=cost, info=best.info, converged=False)
         return alt
 
-    def circle_points(self, sensors: FloatArray, z: FloatArray) -> FloatArray:
-        """Seeds on the horizontal range circle of the closest measurement."""
-        k = int(np.argmin(z)) if self.model.kind == "range" else int(np.argmax(z))
-        radius = horizontal_range_from_slant(self.model.to_range(float(z[k])), sensors[k, 2])
+    def circle_points(
+        self, sensors: FloatArray, z: FloatArray, theta: FloatArray | None = None
+    ) -> FloatArray:
+        """Seeds on the horizontal range circle of the closest measurement (positions, (K, 2)).
+
+        The range is the one the reading implies with the path loss of θ (nominal if None).
+        """
+        k = int(np.argmin(z)) if self.state.kind == "range" else int(np.argmax(z))
+        radius = self.state.horizontal_radius(sensors[k], float(z[k]), theta)
         ang = 2.0 * math.pi * np.arange(self.circle_samples) / self.circle_samples
         pts = sensors[k, :2][None, :] + radius * np.stack((np.cos(ang), np.sin(ang)), axis=1)
         return np.asarray(pts, dtype=np.float64)
+
+    def _costs(self, sensors: FloatArray, z: FloatArray, thetas: FloatArray, prior: Prior) -> FloatArray:
+        return np.array(
+            [total_cost(self.state, sensors, z, t, huber_k=self.huber_k, prior=prior) for t in thetas]
+        )
+
+    def grid_seeds(
+        self, sensors: FloatArray, z: FloatArray, centre: FloatArray, prior: Prior, count: int = 4
+    ) -> list[FloatArray]:
+        """The lowest local minima (8-neighbourhood) of the profiled cost on a grid over the box.
+
+        The box is the state's position bounds, or (unbounded) the sensors' centre ± twice the
+        horizontal range the median reading implies with the nominal path loss (at most
+        max_range).
+        """
+        n = GRID_SEEDS_PER_AXIS
+        lo, hi = self.state.lower, self.state.upper
+        if lo is not None and hi is not None and np.all(np.isfinite(lo[:2])) and np.all(np.isfinite(hi[:2])):
+            box_lo, box_hi = lo[:2], hi[:2]
+        else:
+            k = int(np.argmin(np.abs(z - np.median(z))))  # the median reading
+            reach = min(self.state.horizontal_radius(sensors[k], float(z[k]), None) * 2.0 + 1.0,
+                        self.state.max_range_m)
+            box_lo, box_hi = centre - reach, centre + reach
+        gn = np.linspace(box_lo[0], box_hi[0], n)
+        ge = np.linspace(box_lo[1], box_hi[1], n)
+        pts = np.stack(np.meshgrid(gn, ge, indexing="ij"), axis=-1).reshape(-1, 2)
+        thetas = profile_params(self.state, sensors, z, pts, prior)
+        # the profiled Huber cost at each grid point (vectorised over the grid)
+        pred = np.stack([self.state.predict_many(sensors, t) for t in thetas])
+        e = (z[None, :] - pred) / self.state.sigma
+        lam, eta, c = prior
+        prior_cost = np.einsum("gi,ij,gj->g", thetas, lam, thetas) - 2.0 * thetas @ eta + c
+        cost = np.array([huber_cost(row, self.huber_k) for row in e]) + prior_cost
+        grid = cost.reshape(n, n)
+        padded = np.pad(grid, 1, constant_values=np.inf)
+        neighbours = np.stack([padded[1 + di : 1 + di + n, 1 + dj : 1 + dj + n]
+                               for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)])
+        local = np.flatnonzero((grid <= neighbours.min(axis=0)).reshape(-1))
+        order = sorted(local.tolist(), key=lambda i: (cost[i], i))
+        return [thetas[i] for i in order[:count]]
 
     def multistart(
         self,
@@ -139,32 +209,35 @@ class CandidateSearch:
     ) -> tuple[Candidate, Candidate | None]:
         """The best candidate and the best distinct runner-up (or None) from all seeds."""
         reflect = 2.0 * np.outer(axis, axis) - np.eye(2)  # mirror across the principal axis
+        state = self.state
 
         def mirror(x: FloatArray) -> FloatArray:
-            return np.asarray(centre + reflect @ (x - centre), dtype=np.float64)
+            pos = np.asarray(centre + reflect @ (x[:2] - centre), dtype=np.float64)
+            return state.clip(state.with_position(x, pos))
 
         seeds: list[FloatArray] = []
         for cand in (best, alt):
             if cand is not None:
                 seeds += [cand.x, mirror(cand.x)]
-        circle = self.circle_points(sensors, z)
-        costs = np.array(
-            [total_cost(self.model, sensors, z, p, huber_k=self.huber_k, prior=prior) for p in circle]
-        )
+        circle = self.circle_points(sensors, z, None if best is None else best.x)
+        circle_states = profile_params(state, sensors, z, circle, prior)
+        costs = self._costs(sensors, z, circle_states, prior)
         # the best few circle seeds that are local minima along the circle
         n = len(circle)
         local = [i for i in range(n) if costs[i] <= costs[i - 1] and costs[i] <= costs[(i + 1) % n]]
         local.sort(key=lambda i: (costs[i], i))
-        seeds += [circle[i] for i in local[:4]]
+        seeds += [circle_states[i] for i in local[:4]]
         if best is None:
-            seeds.append(mirror(circle[local[0]]) if local else centre)
+            seeds.append(mirror(circle_states[local[0]]) if local else state.initial(centre)[: state.dim])
+        if state.free:  # an unknown path loss: the circle may be far off, add the grid's minima
+            seeds += self.grid_seeds(sensors, z, centre, prior)
 
         # screen every seed with a few iterations, then finish the best three distinct ones
         screened = [self.refine(sensors, z, s, prior, max_iter=4) for s in seeds]
         screened.sort(key=lambda c: c.cost)  # stable: ties keep seed order (deterministic)
         finalists: list[Candidate] = []
         for c in screened:
-            if all(np.hypot(*(c.x - f.x)) > self.merge_distance_m for f in finalists):
+            if all(np.hypot(*(c.x[:2] - f.x[:2])) > self.merge_distance_m for f in finalists):
                 finalists.append(c)
             if len(finalists) == 3:
                 break

@@ -1,8 +1,10 @@
 """The paper's batch nonlinear least squares over all ranges, with bounded cost per update.
 
-The unknown is the beacon's horizontal position x = [north_m, east_m] on the ground; the pure
-solver is :func:`companion.estimation.gauss_newton.gauss_newton`, the candidate fixes
-(multi-start, mirror rival) are :class:`companion.estimation.candidates.CandidateSearch`.
+The unknown is the beacon's horizontal position x = [north_m, east_m] on the ground, and for an
+RSS model with a prior spread on P0 and/or n those parameters too (the state θ of
+:mod:`companion.estimation.state`); the pure solver is
+:func:`companion.estimation.gauss_newton.gauss_newton`, the candidate fixes (multi-start,
+mirror rival) are :class:`companion.estimation.candidates.CandidateSearch`.
 
 Policies (tested in tests/test_estimator.py; the EKF in :mod:`companion.estimation.ekf` shares
 the gate and the invalid-value rule):
@@ -48,13 +50,38 @@ the gate and the invalid-value rule):
   the current 1-σ radius.
 - **Invalid values** (NaN, inf, ≤ 0, beyond max range, implausible RSS, non-finite sensor
   position) are rejected and counted before anything else and never reach the solver.
+- **Unknown path loss** (RSS, ``RssModel.p0_spread_db`` / ``path_loss_exponent_spread`` > 0).
+  The state is [north, east, P0?, n?]; the parameters' Gaussian prior is part of the prior
+  (Λ, η, c) from the start and survives a lockout recovery. Everything above works on θ; the
+  published ``Estimate.cov`` is the position's marginal (the position block of the inverse
+  information, i.e. the inverse of its Schur complement), and ``p0_dbm``/``p0_sigma_db``,
+  ``path_loss_exponent``/``path_loss_exponent_sigma`` the parameters' estimates and marginal
+  1-σ (the nominal values and 0 when known). With both spreads 0 the state is the position only
+  and the arithmetic is the 2-D estimator's, bit for bit.
+- **The search area is a prior** (``area``: the box the beacon is in, the caller's margin
+  included). θ is solved within the box (bounded Gauss–Newton, :func:`gauss_newton`); no
+  estimate leaves it. A fix held on the box's edge by data that pull outwards is published with
+  ``outside_area_pull`` set and not ``converged``; after ``PULL_WARN_AFTER`` such solves in a
+  row a warning "beacon outside the search area?" is logged (once per episode).
+- **Honest covariance** (``inflate_covariance``). The covariance is multiplied by
+  s² = max(1, χ²/dof) · τ: χ² the cost at the fix (Huber on normalised residuals, plus the
+  prior's share), dof = terms − unknowns, and τ the integrated autocorrelation time of the
+  window's residuals in time order (:func:`correlation_time`: 1 for white residuals): noise
+  larger than σ, a model that is only approximately right (log-normal shadowing, a few dB of
+  bias) and residuals correlated along the track all widen it instead of leaving it 12 σ off.
+  (Shadowing fixed to the ground that the vehicle crosses again and again is a bias no
+  residual statistic of one window sees in full: docs/rss.md.) The gate
+  then uses the inflated noise, S = H P Hᵀ + max(1, χ²/dof) σ². Off by default (the range
+  estimator of the paper results keeps σ as given); the configuration turns it on for RSS.
 - **Determinism.** No randomness: the same measurement sequence gives bit-identical estimates.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -68,35 +95,58 @@ from companion.estimation._base import (
     rejected_result,
 )
 from companion.estimation.candidates import Candidate, CandidateSearch
-from companion.estimation.gauss_newton import covariance, huber_weights
+from companion.estimation.gauss_newton import (
+    correlation_time,
+    full_covariance,
+    huber_weights,
+    position_covariance,
+)
 from companion.estimation.kalman import innovation
+from companion.estimation.state import AreaBox, Prior, StateModel
 from companion.estimation.types import Estimate, FloatArray, Innovation, Measurement, UpdateResult
-from companion.maths.measurement import MeasurementModel, horizontal_range_from_slant
+from companion.maths.measurement import MeasurementModel, RssModel
 
-__all__ = ["LeastSquaresEstimator"]
+__all__ = ["PULL_WARN_AFTER", "LeastSquaresEstimator"]
+
+log = logging.getLogger(__name__)
 
 #: While not established, the full multi-start runs every this many accepted measurements.
 _BOOTSTRAP_MULTISTART_EVERY = 5
 
+#: Solves in a row with the fix held on the search box's edge before the warning is logged.
+PULL_WARN_AFTER = 10
+
 
 @dataclass(slots=True)
 class _Prior:
-    """Information-form summary of marginalised measurements: cost = xᵀΛx − 2ηᵀx + c."""
+    """Information-form summary of marginalised measurements (and the parameters' Gaussian
+    prior): cost = θᵀΛθ − 2ηᵀθ + c. ``count``: marginalised measurements."""
 
     lam: FloatArray = field(default_factory=lambda: np.zeros((2, 2)))
     eta: FloatArray = field(default_factory=lambda: np.zeros(2))
     c: float = 0.0
     count: int = 0
 
-    def as_tuple(self) -> tuple[FloatArray, FloatArray, float]:
+    @classmethod
+    def initial(cls, state: StateModel) -> _Prior:
+        """The prior before any measurement: the parameters' (nothing for a position-only state)."""
+        if state.dim == 2:
+            return cls()
+        lam, eta, c = state.param_prior()
+        return cls(lam=lam, eta=eta, c=c)
+
+    def as_tuple(self) -> Prior:
         return self.lam, self.eta, self.c
 
 
 class LeastSquaresEstimator(Counted):
     """The paper's batch least squares over all ranges, with bounded cost per update.
 
-    See the module docstring for the working set, prior, multi-start, gating and first-fix
-    policies. Options are keyword-only and validated (``ValueError``).
+    See the module docstring for the working set, prior, multi-start, gating, first-fix,
+    path-loss, search-area and covariance policies. Options are keyword-only and validated
+    (``ValueError``). ``area``: (north_min, north_max, east_min, east_max) the estimate must stay
+    in (None: unbounded). ``inflate_covariance``: widen the covariance by the residuals' scale
+    and correlation.
     """
 
     def __init__(
@@ -115,6 +165,8 @@ class LeastSquaresEstimator(Counted):
         circle_samples: int = 36,
         merge_distance_m: float = 0.5,
         max_iter: int = 20,
+        area: AreaBox | None = None,
+        inflate_covariance: bool = False,
     ) -> None:
         check_positive_int("window_size", window_size, 2)
         check_positive_int("reservoir_size", reservoir_size, 2)
@@ -131,7 +183,15 @@ class LeastSquaresEstimator(Counted):
             ("merge_distance_m", merge_distance_m),
         ):
             check_positive(name, value)
+        if area is not None:
+            if len(area) != 4 or not all(math.isfinite(v) for v in area):
+                raise ValueError(f"area must be 4 finite numbers (n_min, n_max, e_min, e_max), got {area!r}")
+            if not (area[0] < area[1] and area[2] < area[3]):
+                raise ValueError(f"area must have n_min < n_max and e_min < e_max, got {area!r}")
         self._model = model
+        self._state = StateModel.of(model, area=None if area is None else tuple(map(float, area)))  # type: ignore[arg-type]
+        self.area = area
+        self.inflate_covariance = bool(inflate_covariance)
         self.window_size = int(window_size)
         self.reservoir_size = int(reservoir_size)
         self.huber_k = float(huber_k)
@@ -145,7 +205,7 @@ class LeastSquaresEstimator(Counted):
         self.merge_distance_m = float(merge_distance_m)
         self.max_iter = int(max_iter)
         self._search = CandidateSearch(
-            model=model,
+            state=self._state,
             huber_k=self.huber_k,
             ambiguity_chi2=self.ambiguity_chi2,
             merge_distance_m=self.merge_distance_m,
@@ -167,7 +227,7 @@ class LeastSquaresEstimator(Counted):
         self._res_n = 0
         self._res_stride = 1
         self._res_skip = 0
-        self._prior = _Prior()
+        self._prior = _Prior.initial(self._state)
         self._best: Candidate | None = None
         self._alt: Candidate | None = None
         self._estimate: Estimate | None = None
@@ -183,6 +243,22 @@ class LeastSquaresEstimator(Counted):
         self._rejected_gated = 0
         self._last: UpdateResult | None = None
         self._time_s = NAN
+        # the published fix's full state and covariance (= the estimate's for a 2-D state)
+        self._theta: FloatArray | None = None
+        self._cov_full: FloatArray | None = None
+        self._noise_scale2 = 1.0  # max(1, χ²/dof) of the last solve (1 without inflation)
+        self._pull_run = 0  # solves in a row held on the box's edge
+
+    @property
+    def state_model(self) -> StateModel:
+        """The unknowns: position, plus the path-loss parameters an RSS model leaves unknown."""
+        return self._state
+
+    def state_estimate(self) -> tuple[FloatArray, FloatArray] | None:
+        """The published fix's full state θ and covariance (copies), or None before a fix."""
+        if self._theta is None or self._cov_full is None:
+            return None
+        return self._theta.copy(), np.array(self._cov_full)
 
     @property
     def established(self) -> bool:
@@ -201,7 +277,8 @@ class LeastSquaresEstimator(Counted):
 
     @property
     def prior_information(self) -> FloatArray:
-        """Λ of the marginalised prior (a copy), in 1/m²."""
+        """Λ of the prior (a copy): 1/m² on the position; with an unknown path loss (p × p) it
+        includes the parameters' own prior."""
         return self._prior.lam.copy()
 
     def estimate(self) -> Estimate | None:
@@ -243,7 +320,7 @@ class LeastSquaresEstimator(Counted):
             self._rejected_gated -= len(replay)
             self._accepted += len(replay)
             self._recoveries += 1
-            self._prior = _Prior()
+            self._prior = _Prior.initial(self._state)
             self._established = False
             detail = (
                 f"accepted with {len(replay)} previously gated measurements after "
@@ -261,14 +338,15 @@ class LeastSquaresEstimator(Counted):
         est = self._estimate
         if est is None:
             return None
-        x = est.position_ne
-        return innovation(
-            z,
-            self._model.predict(sensor, x),
-            self._model.jacobian(sensor, x),
-            est.cov,
-            self._model.sigma**2,
-        )
+        r_var = self._model.sigma**2 * self._noise_scale2
+        if self._state.dim == 2 or self._theta is None or self._cov_full is None:
+            x = est.position_ne
+            return innovation(z, self._model.predict(sensor, x), self._model.jacobian(sensor, x),
+                              est.cov, r_var)
+        # the parameters' uncertainty adds to the predicted reading's: S = H P Hᵀ + σ² over θ
+        theta = self._theta
+        return innovation(z, self._state.predict(sensor, theta), self._state.jacobian(sensor, theta),
+                          self._cov_full, r_var)
 
     def _refresh_rejected(self) -> None:
         est = self._estimate
@@ -315,10 +393,10 @@ class LeastSquaresEstimator(Counted):
         A measurement beyond the gate at x_lin is dropped (an outlier of the established fix).
         """
         sigma = self._model.sigma
-        e0 = (z - self._model.predict(sensor, x_lin)) / sigma
+        e0 = (z - self._state.predict(sensor, x_lin)) / sigma
         if abs(e0) > self.gate_k:
             return
-        j = self._model.jacobian(sensor, x_lin) / sigma
+        j = self._state.jacobian(sensor, x_lin) / sigma
         w = float(huber_weights(np.array([e0]), self.huber_k)[0])
         b = e0 + float(j @ x_lin)
         self._prior.lam = self._prior.lam + w * np.outer(j, j)
@@ -374,26 +452,32 @@ class LeastSquaresEstimator(Counted):
         self._degenerate = False
         self._weak = self._prior.count == 0 and math.sqrt(
             self._max_eig_cov(best.info)
-        ) > self._mean_radius(sensors, z)
-        self._publish()
+        ) > self._mean_radius(sensors, z, best.x)
+        self._publish(sensors, z)
 
-    def _mean_radius(self, sensors: FloatArray, z: FloatArray) -> float:
+    def _mean_radius(self, sensors: FloatArray, z: FloatArray, theta: FloatArray | None) -> float:
+        """Mean horizontal range the readings imply (with θ's path loss, or the nominal one)."""
         radii = [
-            horizontal_range_from_slant(self._model.to_range(float(zk)), float(sk[2]))
+            self._state.horizontal_radius(sk, float(zk), theta)
             for sk, zk in zip(sensors, z, strict=True)
         ]
         return float(np.mean(radii))
 
     def _max_eig_cov(self, info: FloatArray) -> float:
-        return float(np.linalg.eigvalsh(covariance(info, self._model.max_range_m))[-1])
+        return float(np.linalg.eigvalsh(position_covariance(info, self._state))[-1])
 
     def _circle_estimate(self, sensors: FloatArray, z: FloatArray, centre: FloatArray) -> None:
-        r_mean = self._mean_radius(sensors, z)
+        r_mean = self._mean_radius(sensors, z, None)
         var = max(r_mean * r_mean, self.min_baseline_m**2)
+        state = self._state
+        theta = state.clip(state.initial(centre))
+        cov_full = np.diag(np.concatenate((np.full(2, var), state.spreads() ** 2)))
         self._established = False
+        self._theta, self._cov_full = theta, cov_full
+        self._pull_run = 0
         self._estimate = Estimate(
-            north_m=float(centre[0]),
-            east_m=float(centre[1]),
+            north_m=float(theta[0]),
+            east_m=float(theta[1]),
             cov=var * np.eye(2),
             n_measurements=self._accepted,
             time_s=self._time_s,
@@ -401,20 +485,74 @@ class LeastSquaresEstimator(Counted):
             rejected=self._rejected_invalid + self._rejected_gated,
             ambiguous=True,
             alternative_ne=None,
+            **self._path_loss_fields(theta, cov_full),
         )
 
-    def _publish(self) -> None:
+    def _path_loss_fields(self, theta: FloatArray, cov_full: FloatArray) -> dict[str, Any]:
+        """The Estimate's P0 / n fields: estimates and marginal 1-σ (nominal and 0 when known)."""
+        model = self._model
+        if not isinstance(model, RssModel):
+            return {}
+        p0, n = self._state.params(theta)
+        sig = {"p0": 0.0, "n": 0.0}
+        for i, name in enumerate(self._state.free):
+            sig[name] = math.sqrt(max(float(cov_full[2 + i, 2 + i]), 0.0))
+        return {"p0_dbm": p0, "p0_sigma_db": sig["p0"], "path_loss_exponent": n,
+                "path_loss_exponent_sigma": sig["n"]}
+
+    def _scale(self, sensors: FloatArray, z: FloatArray, best: Candidate) -> tuple[float, float]:
+        """(max(1, χ²/dof), the whole variance factor s²) at the best fix; (1, 1) without inflation."""
+        if not self.inflate_covariance:
+            return 1.0, 1.0
+        terms = len(z) + self._prior.count + len(self._state.free)
+        dof = terms - self._state.dim
+        noise = max(1.0, best.cost / dof) if dof > 0 else 1.0
+        # residuals correlated along the track carry fewer independent readings than they count
+        n = self._win_n
+        if n < 3:
+            return noise, noise
+        order = np.roll(np.arange(n), -self._win_next) if n == self.window_size else np.arange(n)
+        e = self._win_z[order] - self._state.predict_many(self._win_s[order], best.x)
+        return noise, noise * correlation_time(e)
+
+    def _note_pull(self, pulled: bool) -> None:
+        """Count solves held on the box's edge; warn once per episode after PULL_WARN_AFTER."""
+        if not pulled:
+            self._pull_run = 0
+            return
+        self._pull_run += 1
+        if self._pull_run == PULL_WARN_AFTER:
+            best = self._best
+            where = "" if best is None else f" (fix held at {best.x[0]:.1f}, {best.x[1]:.1f} m)"
+            log.warning(
+                "beacon outside the search area? the data have pulled the estimate against the "
+                "area's edge for %d solves in a row%s", self._pull_run, where)
+
+    def _publish(self, sensors: FloatArray, z: FloatArray) -> None:
         best = self._best
         if best is None:  # pragma: no cover - _solve always sets it on this path
             return
-        cov = covariance(best.info, self._model.max_range_m)
+        state = self._state
+        cov_full = full_covariance(best.info, state)
+        noise2, scale2 = self._scale(sensors, z, best)
+        self._noise_scale2 = noise2
+        if scale2 != 1.0:
+            cov_full = scale2 * cov_full
+        cov = cov_full if state.dim == 2 else np.array(cov_full[:2, :2])
         alt = self._alt
         ambiguous = alt is not None and alt.cost - best.cost < self.ambiguity_chi2
         alternative: tuple[float, float] | None = None
         if ambiguous and alt is not None:
-            d = alt.x - best.x
+            d = alt.x[:2] - best.x[:2]
             cov = cov + np.outer(d, d)  # 1-σ ellipse reaches the mirror point
+            if state.dim > 2:
+                cov_full = np.array(cov_full)
+                cov_full[:2, :2] = cov
             alternative = (float(alt.x[0]), float(alt.x[1]))
+        pulled = best.at_bound
+        self._note_pull(pulled)
+        self._theta = best.x
+        self._cov_full = cov if state.dim == 2 else cov_full
         # a weak fix (1-σ radius above the mean range) is published but not established: no
         # gating, no prior folded at it, no EKF seeded from it
         self._established = (
@@ -426,8 +564,11 @@ class LeastSquaresEstimator(Counted):
             cov=cov,
             n_measurements=self._accepted,
             time_s=self._time_s,
-            converged=best.converged and not ambiguous,
+            converged=best.converged and not ambiguous and not pulled,
             rejected=self._rejected_invalid + self._rejected_gated,
             ambiguous=ambiguous,
             alternative_ne=alternative,
+            outside_area_pull=pulled,
+            cov_scale=scale2,
+            **self._path_loss_fields(best.x, cov_full),
         )

@@ -61,11 +61,21 @@ def _readonly_cov(cov: ArrayLike) -> FloatArray:
 class Estimate:
     """The target's estimated horizontal position with its covariance (m²).
 
-    ``cov`` is a read-only copy. ``converged``: a well-posed fix (solver met its tolerance, the
-    geometry is not degenerate and the fix is not ambiguous). ``ambiguous``: another, distinct
-    position explains the data almost as well (``alternative_ne``, when known); the covariance
-    then already includes the mirror direction. ``rejected``: measurements rejected so far
-    (invalid + gated). Compared by identity (it holds an array); compare fields explicitly.
+    ``cov`` is a read-only copy: the position's marginal covariance (with an unknown path loss,
+    the position block of the inverse information). ``converged``: a well-posed fix (solver met
+    its tolerance, the geometry is not degenerate, the fix is not ambiguous and not held on the
+    search area's edge). ``ambiguous``: another, distinct position explains the data almost as
+    well (``alternative_ne``, when known); the covariance then already includes the mirror
+    direction. ``rejected``: measurements rejected so far (invalid + gated).
+
+    RSS only (None for range): ``p0_dbm`` and ``path_loss_exponent``, the path loss the fix
+    uses (the estimates when unknown, the configured values when known), with their marginal
+    1-σ ``p0_sigma_db`` and ``path_loss_exponent_sigma`` (0 when known).
+    ``outside_area_pull``: the data pull the fix outside the search area (plus margin); it is
+    held on the area's edge instead (a beacon outside the area, or a wrong model).
+    ``cov_scale``: the factor the covariance was widened by for the residuals' scale and
+    correlation (1: not widened). Compared by identity (it holds an array); compare fields
+    explicitly.
     """
 
     north_m: float
@@ -77,6 +87,12 @@ class Estimate:
     rejected: int
     ambiguous: bool = False
     alternative_ne: tuple[float, float] | None = None
+    p0_dbm: float | None = None
+    p0_sigma_db: float | None = None
+    path_loss_exponent: float | None = None
+    path_loss_exponent_sigma: float | None = None
+    outside_area_pull: bool = False
+    cov_scale: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "cov", _readonly_cov(self.cov))

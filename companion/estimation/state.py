@@ -1,0 +1,285 @@
+"""The estimator's unknowns: the beacon's position, and for RSS the path-loss parameters not known.
+
+The state is θ = [north_m, east_m] for range input and for RSS with P0 and n known; for RSS with
+a prior spread > 0 on P0 and/or n (:class:`companion.maths.measurement.RssModel`) it is
+θ = [north_m, east_m, P0_dbm?, n?], the unknown parameters in that order. :class:`StateModel`
+puts the measurement model behind that state: predictions, Jacobians (N, p), the Gaussian prior
+of the parameters in information form, the box the state must stay in (the search area plus a
+margin, and physical bounds on P0 and n) and the position's marginal of an information matrix
+(Schur complement). With no parameter unknown every call is the model's own, so the 2-D
+estimator's arithmetic is unchanged bit for bit.
+
+:func:`profile_params` gives, for many candidate positions at once, the path-loss parameters
+that explain the data best at each (closed form: z is linear in P0 and n), which is what the
+multi-start seeds from.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from companion.estimation.types import FloatArray
+from companion.maths.measurement import (
+    RSS_ABSOLUTE_MAX_DBM,
+    RSS_ABSOLUTE_MIN_DBM,
+    MeasurementKind,
+    MeasurementModel,
+    RssModel,
+    horizontal_range_from_slant,
+)
+
+__all__ = [
+    "PATH_LOSS_EXPONENT_BOUNDS",
+    "AreaBox",
+    "PathLossParam",
+    "Prior",
+    "StateModel",
+    "as_state",
+    "position_information",
+    "profile_params",
+]
+
+PathLossParam = Literal["p0", "n"]
+
+#: The prior as the solver takes it: (Λ, η, c) of cost = θᵀΛθ − 2ηᵀθ + c.
+Prior = tuple[FloatArray, FloatArray, float]
+
+#: (north_min, north_max, east_min, east_max) in metres: where the estimate may lie.
+AreaBox = tuple[float, float, float, float]
+
+#: Bounds of an estimated path-loss exponent, those of ``measurement.rss.path_loss_exponent``:
+#: measured environments lie within 1.5-6 (corridors below 2, dense foliage and rubble near 5).
+PATH_LOSS_EXPONENT_BOUNDS = (0.5, 6.0)
+
+
+def position_information(info: FloatArray) -> FloatArray:
+    """The position's information with the other unknowns marginalised (Schur complement).
+
+    I_pos = I_xx − I_xq I_qq⁻¹ I_qx; the inverse of the position block of I⁻¹. ``info`` itself
+    when the state is the position only.
+    """
+    if info.shape == (2, 2):
+        return info
+    ixx, ixq, iqq = info[:2, :2], info[:2, 2:], info[2:, 2:]
+    out = ixx - ixq @ np.linalg.solve(iqq, ixq.T)
+    return np.asarray(0.5 * (out + out.T), dtype=np.float64)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class StateModel:
+    """The measurement model seen from the state θ = [north, east, unknown path-loss parameters].
+
+    ``free``: the estimated parameters ("p0", "n", in that order), empty for range input or RSS
+    with both known. ``lower``/``upper``: the box θ must stay in (None: unbounded); the position
+    part is the search area plus its margin, the parameters' part physical bounds.
+    """
+
+    model: MeasurementModel
+    free: tuple[PathLossParam, ...] = ()
+    lower: FloatArray | None = None
+    upper: FloatArray | None = None
+
+    @classmethod
+    def of(cls, model: MeasurementModel, *, area: AreaBox | None = None) -> StateModel:
+        """The state for ``model``: P0 / n are unknowns when their prior spread is > 0."""
+        free: tuple[PathLossParam, ...] = ()
+        if isinstance(model, RssModel):
+            if model.unknown_p0:
+                free += ("p0",)
+            if model.unknown_path_loss_exponent:
+                free += ("n",)
+        if area is None and not free:
+            return cls(model, free)
+        n_min, n_max, e_min, e_max = area if area is not None else (-math.inf, math.inf) * 2
+        lo, hi = [n_min, e_min], [n_max, e_max]
+        for name in free:
+            bounds = (
+                (RSS_ABSOLUTE_MIN_DBM, RSS_ABSOLUTE_MAX_DBM) if name == "p0" else PATH_LOSS_EXPONENT_BOUNDS
+            )
+            lo.append(bounds[0])
+            hi.append(bounds[1])
+        return cls(model, free, np.array(lo, dtype=np.float64), np.array(hi, dtype=np.float64))
+
+    # -- what the solver needs ----------------------------------------------------------------
+
+    @property
+    def dim(self) -> int:
+        return 2 + len(self.free)
+
+    @property
+    def kind(self) -> MeasurementKind:
+        return self.model.kind
+
+    @property
+    def sigma(self) -> float:
+        return self.model.sigma
+
+    @property
+    def max_range_m(self) -> float:
+        return self.model.max_range_m
+
+    @property
+    def bounded(self) -> bool:
+        return self.lower is not None
+
+    def regulariser(self) -> FloatArray:
+        """μ on the position (the weak "within max range" prior, μ = 1/max_range²), 0 elsewhere:
+        the parameters have their own proper prior."""
+        mu = 1.0 / self.model.max_range_m**2
+        if not self.free:
+            return mu * np.eye(2)
+        out = np.zeros((self.dim, self.dim))
+        out[0, 0] = out[1, 1] = mu
+        return out
+
+    def params(self, theta: FloatArray) -> tuple[float, float]:
+        """(P0, n) at θ: the estimated ones from θ, the known ones from the model."""
+        model = self.model
+        if not isinstance(model, RssModel):
+            raise TypeError("only an RSS model has path-loss parameters")
+        p0, n = model.p0_dbm, model.path_loss_exponent
+        for i, name in enumerate(self.free):
+            if name == "p0":
+                p0 = float(theta[2 + i])
+            else:
+                n = float(theta[2 + i])
+        return p0, n
+
+    def nominal(self) -> FloatArray:
+        """The prior means of the estimated parameters, shape (p − 2,)."""
+        model = self.model
+        if not isinstance(model, RssModel):
+            return np.zeros(0)
+        values = {"p0": model.p0_dbm, "n": model.path_loss_exponent}
+        return np.array([values[name] for name in self.free], dtype=np.float64)
+
+    def spreads(self) -> FloatArray:
+        """The prior 1-σ spreads of the estimated parameters, shape (p − 2,)."""
+        model = self.model
+        if not isinstance(model, RssModel):
+            return np.zeros(0)
+        values = {"p0": model.p0_spread_db, "n": model.path_loss_exponent_spread}
+        return np.array([values[name] for name in self.free], dtype=np.float64)
+
+    def param_prior(self) -> Prior:
+        """The parameters' Gaussian prior as (Λ, η, c): Σ ((q − q_nom) / spread)²."""
+        p = self.dim
+        lam, eta = np.zeros((p, p)), np.zeros(p)
+        c = 0.0
+        for i, (nom, spread) in enumerate(zip(self.nominal(), self.spreads(), strict=True)):
+            w = 1.0 / (spread * spread)
+            lam[2 + i, 2 + i] = w
+            eta[2 + i] = w * nom
+            c += w * nom * nom
+        return lam, eta, c
+
+    def with_position(self, theta: FloatArray, position_ne: FloatArray) -> FloatArray:
+        """θ with its position replaced (the parameters kept)."""
+        if not self.free:
+            return np.asarray(position_ne, dtype=np.float64)
+        return np.concatenate((np.asarray(position_ne, dtype=np.float64), theta[2:]))
+
+    def initial(self, position_ne: ArrayLike) -> FloatArray:
+        """θ at a position with the parameters at their prior means."""
+        return np.concatenate((np.asarray(position_ne, dtype=np.float64), self.nominal()))
+
+    def clip(self, theta: FloatArray) -> FloatArray:
+        """θ moved into the box (unchanged, bit for bit, when inside it)."""
+        if self.lower is None or self.upper is None:
+            return theta
+        return np.asarray(np.clip(theta, self.lower, self.upper), dtype=np.float64)
+
+    def at(self, theta: FloatArray) -> MeasurementModel:
+        """The measurement model with the parameters of θ (the model itself if none is estimated)."""
+        model = self.model
+        if not self.free or not isinstance(model, RssModel):
+            return model
+        return model.with_path_loss(*self.params(theta))
+
+    def predict(self, sensor_ned: FloatArray, theta: FloatArray) -> float:
+        if not self.free:
+            return self.model.predict(sensor_ned, theta)
+        return float(self.predict_many(np.asarray(sensor_ned, dtype=np.float64)[None, :], theta)[0])
+
+    def predict_many(self, sensors_ned: FloatArray, theta: FloatArray) -> FloatArray:
+        model = self.model
+        if not self.free or not isinstance(model, RssModel):
+            return model.predict_many(sensors_ned, theta)
+        return model.predict_with(sensors_ned, theta[:2], *self.params(theta))
+
+    def jacobian(self, sensor_ned: FloatArray, theta: FloatArray) -> FloatArray:
+        if not self.free:
+            return self.model.jacobian(sensor_ned, theta)
+        return self.jacobian_many(np.asarray(sensor_ned, dtype=np.float64)[None, :], theta)[0]
+
+    def jacobian_many(self, sensors_ned: FloatArray, theta: FloatArray) -> FloatArray:
+        """∂h/∂θ, shape (N, p)."""
+        model = self.model
+        if not self.free or not isinstance(model, RssModel):
+            return model.jacobian_many(sensors_ned, theta)
+        full = model.jacobian_full_many(sensors_ned, theta[:2], *self.params(theta))
+        cols = [0, 1] + [2 if name == "p0" else 3 for name in self.free]
+        return np.asarray(full[:, cols], dtype=np.float64)
+
+    def horizontal_radius(self, sensor_ned: FloatArray, z: float, theta: FloatArray | None) -> float:
+        """Horizontal range that ``z`` implies from ``sensor_ned`` (parameters of θ, or nominal)."""
+        model = self.model if theta is None else self.at(theta)
+        return horizontal_range_from_slant(model.to_range(float(z)), float(sensor_ned[2]))
+
+
+def as_state(model: MeasurementModel | StateModel) -> StateModel:
+    """``model`` as a state model (position only, unbounded, for a bare measurement model)."""
+    return model if isinstance(model, StateModel) else StateModel(model)
+
+
+def profile_params(
+    state: StateModel, sensors: FloatArray, z: FloatArray, positions: FloatArray, prior: Prior
+) -> FloatArray:
+    """The best path-loss parameters at each of ``positions`` (G, 2): states θ, shape (G, p).
+
+    z is linear in the unknown parameters q at a fixed position x: z ≈ c(x) + B(x) q with
+    B's columns 1 (P0) and −10 log10(r/d0) (n). Minimising the plain (not Huber) squared
+    residuals plus the prior θᵀΛθ − 2ηᵀθ + c over q is the linear solve
+    (BᵀB/σ² + Λ_qq) q = Bᵀ(z − c)/σ² + η_q − Λ_qx x, clipped to the parameters' bounds.
+    For a position-only state the positions are returned as they are.
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    model = state.model
+    if not state.free or not isinstance(model, RssModel):
+        return pos
+    lam, eta, _ = prior
+    g = len(pos)
+    m = len(state.free)
+    delta = pos[:, None, :] - sensors[None, :, :2]  # (G, N, 2)
+    r = np.sqrt(np.einsum("gnk,gnk->gn", delta, delta) + sensors[None, :, 2] ** 2)
+    loss = 10.0 * np.log10(np.maximum(r, 1e-6) / model.d0_m)  # (G, N)
+    base = np.zeros_like(loss)
+    cols = []
+    if "p0" in state.free:
+        cols.append(np.ones_like(loss))
+    else:
+        base += model.p0_dbm
+    if "n" in state.free:
+        cols.append(-loss)
+    else:
+        base -= model.path_loss_exponent * loss
+    b = np.stack(cols, axis=2)  # (G, N, m)
+    inv_var = 1.0 / state.sigma**2
+    a = np.einsum("gnm,gnk->gmk", b, b) * inv_var + lam[None, 2:, 2:]
+    rhs = (
+        np.einsum("gnm,gn->gm", b, z[None, :] - base) * inv_var
+        + eta[None, 2:]
+        - pos @ lam[2:, :2].T
+    )
+    q = np.linalg.solve(a, rhs[..., None])[..., 0]
+    out = np.empty((g, 2 + m))
+    out[:, :2] = pos
+    out[:, 2:] = q
+    if state.lower is not None and state.upper is not None:
+        out[:, 2:] = np.clip(out[:, 2:], state.lower[2:], state.upper[2:])
+    return out
