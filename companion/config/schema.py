@@ -82,12 +82,22 @@ class AreaConfig:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class RssConfig:
-    """Log-distance path loss: RSS = p0_dbm - 10 n log10(d / d0_m) + N(0, sigma_db^2)."""
+    """Log-distance path loss: RSS = p0_dbm - 10 n log10(d / d0_m) + N(0, sigma_db^2).
 
-    p0_dbm: float = num(-40.0, ge=-150.0, le=30.0)
-    path_loss_exponent: float = num(2.0, gt=0.5, le=6.0)
+    ``p0_dbm`` and ``path_loss_exponent`` are the nominal values of Gaussian priors whose 1-sigma
+    spreads are ``p0_spread_db`` and ``path_loss_exponent_spread``; the estimator estimates P0
+    and n with the position (docs/rss.md). A spread of 0 means known exactly (the estimator of
+    before: position only). The defaults say what a configured P0 and n usually are in the
+    field: a datasheet's transmit power and a textbook exponent, good to a few dB and a few
+    tenths.
+    """
+
+    p0_dbm: float = num(-40.0, ge=-150.0, le=30.0, doc="nominal received power at d0_m")
+    path_loss_exponent: float = num(2.0, gt=0.5, le=6.0, doc="nominal path-loss exponent n")
     d0_m: float = num(1.0, gt=0.0)
     sigma_db: float = num(2.0, gt=0.0, le=20.0)
+    p0_spread_db: float = num(6.0, ge=0.0, le=40.0, doc="1-sigma of P0's prior; 0 = known")
+    path_loss_exponent_spread: float = num(0.5, ge=0.0, le=3.0, doc="1-sigma of n's prior; 0 = known")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -99,17 +109,38 @@ class MeasurementConfig:
     rss: RssConfig = field(default_factory=RssConfig)
 
     def _check(self) -> list[tuple[str, str]]:
-        if self.kind == "rss" and self.max_range_m <= self.rss.d0_m:
-            return [("max_range_m", f"must be greater than rss.d0_m ({self.rss.d0_m:g}) for the "
+        if self.kind != "rss":
+            return []
+        r = self.rss
+        if self.max_range_m <= r.d0_m:
+            return [("max_range_m", f"must be greater than rss.d0_m ({r.d0_m:g}) for the "
                                     "RSS model: the path loss is referenced to d0_m")]
+        if r.path_loss_exponent - 2.0 * r.path_loss_exponent_spread <= 0.0:
+            return [("rss.path_loss_exponent_spread",
+                     f"must be below rss.path_loss_exponent / 2 ({r.path_loss_exponent / 2:g}), got "
+                     f"{r.path_loss_exponent_spread:g}: the prior would give an exponent <= 0 (a "
+                     "signal that does not fall off with distance) a 2-sigma chance")]
         return []
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class EstimatorConfig:
+    """The target estimator (companion/estimation/).
+
+    ``area_prior``: the beacon is in the search area; no estimate leaves the area widened by
+    ``area_margin_m``, and data that keep pulling it out are reported ("beacon outside the
+    search area?"). ``inflate_covariance``: widen the covariance by the residuals' scale
+    (sqrt(chi^2/dof) when > 1) and correlation along the track. Each for ``rss`` input only
+    (the default: the range estimator of the paper results stays as it was, bit for bit), for
+    every input, or never.
+    """
+
     kind: Literal["nls", "ekf"] = "nls"
     gate_sigma: float = num(4.0, gt=1.0, le=100.0, doc="outlier gate on normalised residuals")
     window: int = num(400, ge=10, le=100000, doc="measurements solved exactly; older ones summarised")
+    area_prior: Literal["rss", "always", "never"] = "rss"
+    area_margin_m: float = num(10.0, ge=0.0, le=1000.0, doc="estimates stay in the area widened by this")
+    inflate_covariance: Literal["rss", "always", "never"] = "rss"
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -176,8 +207,18 @@ class TerminationConfig:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class SimConfig:
+    """The closed-loop simulation (``companion sim``).
+
+    The simulated RSS beacon is the configured model unless a ``truth_*`` value is given: the
+    beacon of the field whose P0, n or noise the configuration only has priors for. Ignored for
+    range input.
+    """
+
     dt_s: float = num(0.05, gt=0.0, le=1.0, doc="integration step of the closed-loop simulation")
     tracking: Literal["ideal"] = "ideal"
+    truth_p0_dbm: float | None = num(None, ge=-150.0, le=30.0, doc="simulated beacon's P0 (RSS)")
+    truth_path_loss_exponent: float | None = num(None, gt=0.5, le=6.0, doc="simulated beacon's n (RSS)")
+    truth_sigma_db: float | None = num(None, gt=0.0, le=20.0, doc="simulated beacon's noise (RSS)")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -1,16 +1,19 @@
 """Closed-loop simulation without MAVLink: ideal tracking, simulated beacon, estimator, replanning.
 
 The vehicle follows each planned trajectory exactly (paper's assumption of a tracking
-autopilot). Beacon measurements arrive at ``measurement.rate_hz``, taken where the vehicle is;
-the search itself (estimator, density history, plan request, termination test) is the
-:class:`companion.search.pipeline.SearchPipeline` the live mission uses. Every
-``replan_period_s`` the planner solves from the state at that time. The mission ends when the
-vehicle is within ``termination.radius_m`` of its *own* estimate and the estimate's 1-sigma radius is below
-``termination.max_sigma_m`` (the truth is never consulted), or at ``termination.max_time_s``.
+autopilot). Beacon measurements arrive at ``measurement.rate_hz``, taken where the vehicle is,
+drawn from the configured model (RSS: or from ``sim.truth_*``, a beacon whose path loss the
+configuration only has priors for); the search itself (estimator, density history, plan
+request, termination test) is the :class:`companion.search.pipeline.SearchPipeline` the live
+mission uses. Every ``replan_period_s`` the planner solves from the state at that time. The
+mission ends when the vehicle is within ``termination.radius_m`` of its *own* estimate and the
+estimate's 1-sigma radius is below ``termination.max_sigma_m`` (the truth is never consulted),
+or at ``termination.max_time_s``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 
@@ -20,6 +23,7 @@ from companion.config import Config
 from companion.estimation import Estimate, Measurement
 from companion.maths import density
 from companion.maths.bernstein import FloatArray
+from companion.maths.measurement import MeasurementModel, RssModel
 from companion.maths.trajectory import Trajectory, hover
 from companion.planning import Planner, PlanResult
 from companion.search.pipeline import SearchPipeline
@@ -80,6 +84,20 @@ class SimResult:
         }
 
 
+def _truth_model(cfg: Config, model: MeasurementModel) -> MeasurementModel:
+    """The simulated beacon: the configured model, or for RSS the ``sim.truth_*`` path loss."""
+    sc = cfg.sim
+    if not isinstance(model, RssModel) or (
+            sc.truth_p0_dbm is None and sc.truth_path_loss_exponent is None and sc.truth_sigma_db is None):
+        return model
+    return dataclasses.replace(
+        model,
+        p0_dbm=model.p0_dbm if sc.truth_p0_dbm is None else sc.truth_p0_dbm,
+        path_loss_exponent=model.path_loss_exponent if sc.truth_path_loss_exponent is None
+        else sc.truth_path_loss_exponent,
+        sigma_db=model.sigma_db if sc.truth_sigma_db is None else sc.truth_sigma_db)
+
+
 def simulate(cfg: Config, target_ne_m: tuple[float, float], seed: int, *,
              planner: Planner | None = None, keep_trajectories: bool = False) -> SimResult:
     """Run one closed-loop mission. Deterministic for (cfg, target, seed)."""
@@ -87,6 +105,7 @@ def simulate(cfg: Config, target_ne_m: tuple[float, float], seed: int, *,
     planner = planner if planner is not None else Planner(cfg)
     search = SearchPipeline(cfg)
     model = search.model
+    truth = _truth_model(cfg, model)
     alt = cfg.vehicle.search_altitude_m
     target = np.asarray(target_ne_m, dtype=float)
     start = np.array([cfg.vehicle.start_north_m, cfg.vehicle.start_east_m])
@@ -112,8 +131,8 @@ def simulate(cfg: Config, target_ne_m: tuple[float, float], seed: int, *,
         pos = s.position_ne_m
         # measurement at the current position
         sensor = np.array([pos[0], pos[1], -alt])
-        z_true = model.predict(sensor, target)
-        noise = model.sigma * rng.standard_normal()
+        z_true = truth.predict(sensor, target)
+        noise = truth.sigma * rng.standard_normal()
         z = z_true + noise
         out = search.add_paired(Measurement(time_s=t, sensor_north_m=float(pos[0]),
                                             sensor_east_m=float(pos[1]), sensor_down_m=-alt,
