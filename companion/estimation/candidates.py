@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.estimation.gauss_newton import gauss_newton, huber_cost, total_cost
-from companion.estimation.state import Prior, StateModel, position_information, profile_params
+from companion.estimation.gauss_newton import gauss_newton, total_cost
+from companion.estimation.state import Prior, StateModel, position_information, profiled_costs
 from companion.estimation.types import FloatArray
 
 __all__ = ["GRID_SEEDS_PER_AXIS", "Candidate", "CandidateSearch", "Prior"]
@@ -156,11 +156,6 @@ class CandidateSearch:
         pts = sensors[k, :2][None, :] + radius * np.stack((np.cos(ang), np.sin(ang)), axis=1)
         return np.asarray(pts, dtype=np.float64)
 
-    def _costs(self, sensors: FloatArray, z: FloatArray, thetas: FloatArray, prior: Prior) -> FloatArray:
-        return np.array(
-            [total_cost(self.state, sensors, z, t, huber_k=self.huber_k, prior=prior) for t in thetas]
-        )
-
     def grid_seeds(
         self, sensors: FloatArray, z: FloatArray, centre: FloatArray, prior: Prior, count: int = 4
     ) -> list[FloatArray]:
@@ -182,13 +177,7 @@ class CandidateSearch:
         gn = np.linspace(box_lo[0], box_hi[0], n)
         ge = np.linspace(box_lo[1], box_hi[1], n)
         pts = np.stack(np.meshgrid(gn, ge, indexing="ij"), axis=-1).reshape(-1, 2)
-        thetas = profile_params(self.state, sensors, z, pts, prior)
-        # the profiled Huber cost at each grid point (vectorised over the grid)
-        pred = np.stack([self.state.predict_many(sensors, t) for t in thetas])
-        e = (z[None, :] - pred) / self.state.sigma
-        lam, eta, c = prior
-        prior_cost = np.einsum("gi,ij,gj->g", thetas, lam, thetas) - 2.0 * thetas @ eta + c
-        cost = np.array([huber_cost(row, self.huber_k) for row in e]) + prior_cost
+        thetas, cost = profiled_costs(self.state, sensors, z, pts, prior, self.huber_k)
         grid = cost.reshape(n, n)
         padded = np.pad(grid, 1, constant_values=np.inf)
         neighbours = np.stack([padded[1 + di : 1 + di + n, 1 + dj : 1 + dj + n]
@@ -220,8 +209,13 @@ class CandidateSearch:
             if cand is not None:
                 seeds += [cand.x, mirror(cand.x)]
         circle = self.circle_points(sensors, z, None if best is None else best.x)
-        circle_states = profile_params(state, sensors, z, circle, prior)
-        costs = self._costs(sensors, z, circle_states, prior)
+        if state.free:
+            circle_states, costs = profiled_costs(state, sensors, z, circle, prior, self.huber_k)
+        else:
+            circle_states = circle
+            costs = np.array(
+                [total_cost(state, sensors, z, p, huber_k=self.huber_k, prior=prior) for p in circle]
+            )
         # the best few circle seeds that are local minima along the circle
         n = len(circle)
         local = [i for i in range(n) if costs[i] <= costs[i - 1] and costs[i] <= costs[(i + 1) % n]]

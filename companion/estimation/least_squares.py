@@ -457,11 +457,7 @@ class LeastSquaresEstimator(Counted):
 
     def _mean_radius(self, sensors: FloatArray, z: FloatArray, theta: FloatArray | None) -> float:
         """Mean horizontal range the readings imply (with θ's path loss, or the nominal one)."""
-        radii = [
-            self._state.horizontal_radius(sk, float(zk), theta)
-            for sk, zk in zip(sensors, z, strict=True)
-        ]
-        return float(np.mean(radii))
+        return self._state.mean_horizontal_radius(sensors, z, theta)
 
     def _max_eig_cov(self, info: FloatArray) -> float:
         return float(np.linalg.eigvalsh(position_covariance(info, self._state))[-1])

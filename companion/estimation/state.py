@@ -42,6 +42,7 @@ __all__ = [
     "as_state",
     "position_information",
     "profile_params",
+    "profiled_costs",
 ]
 
 PathLossParam = Literal["p0", "n"]
@@ -231,6 +232,18 @@ class StateModel:
         model = self.model if theta is None else self.at(theta)
         return horizontal_range_from_slant(model.to_range(float(z)), float(sensor_ned[2]))
 
+    def mean_horizontal_radius(self, sensors: FloatArray, z: FloatArray, theta: FloatArray | None) -> float:
+        """Mean of :meth:`horizontal_radius` over readings (vectorised with a path-loss unknown;
+        reading by reading otherwise, the 2-D estimator's arithmetic)."""
+        model = self.model
+        if not self.free or not isinstance(model, RssModel):
+            radii = [self.horizontal_radius(sk, float(zk), theta) for sk, zk in zip(sensors, z, strict=True)]
+            return float(np.mean(radii))
+        p0, n = (model.p0_dbm, model.path_loss_exponent) if theta is None else self.params(theta)
+        slant = model.d0_m * 10.0 ** ((p0 - z) / (10.0 * n))
+        d2 = slant * slant - sensors[:, 2] ** 2
+        return float(np.mean(np.sqrt(np.maximum(d2, 0.0))))
+
 
 def as_state(model: MeasurementModel | StateModel) -> StateModel:
     """``model`` as a state model (position only, unbounded, for a bare measurement model)."""
@@ -248,10 +261,41 @@ def profile_params(
     (BᵀB/σ² + Λ_qq) q = Bᵀ(z − c)/σ² + η_q − Λ_qx x, clipped to the parameters' bounds.
     For a position-only state the positions are returned as they are.
     """
+    return _profile(state, sensors, z, positions, prior)[0]
+
+
+def profiled_costs(
+    state: StateModel, sensors: FloatArray, z: FloatArray, positions: FloatArray, prior: Prior,
+    huber_k: float,
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`profile_params` and the cost (Huber on normalised residuals + prior) at each state,
+    vectorised over the positions: (θ (G, p), cost (G,)). Needs a path-loss unknown."""
+    thetas, loss = _profile(state, sensors, z, positions, prior)
+    model = state.model
+    if loss is None or not isinstance(model, RssModel):
+        raise ValueError("profiled_costs needs a state with a path-loss unknown")
+    p0 = np.full(len(thetas), model.p0_dbm)
+    n = np.full(len(thetas), model.path_loss_exponent)
+    for i, name in enumerate(state.free):
+        if name == "p0":
+            p0 = thetas[:, 2 + i]
+        else:
+            n = thetas[:, 2 + i]
+    e = np.abs(z[None, :] - (p0[:, None] - n[:, None] * loss)) / state.sigma
+    rho = np.where(e <= huber_k, e * e, 2.0 * huber_k * e - huber_k * huber_k)
+    lam, eta, c = prior
+    prior_cost = np.einsum("gi,ij,gj->g", thetas, lam, thetas) - 2.0 * thetas @ eta + c
+    return thetas, rho.sum(axis=1) + prior_cost
+
+
+def _profile(
+    state: StateModel, sensors: FloatArray, z: FloatArray, positions: FloatArray, prior: Prior
+) -> tuple[FloatArray, FloatArray | None]:
+    """(θ at each position, the loss 10 log10(r/d0) (G, N) or None for a position-only state)."""
     pos = np.asarray(positions, dtype=np.float64)
     model = state.model
     if not state.free or not isinstance(model, RssModel):
-        return pos
+        return pos, None
     lam, eta, _ = prior
     g = len(pos)
     m = len(state.free)
@@ -282,4 +326,4 @@ def profile_params(
     out[:, 2:] = q
     if state.lower is not None and state.upper is not None:
         out[:, 2:] = np.clip(out[:, 2:], state.lower[2:], state.upper[2:])
-    return out
+    return out, loss
