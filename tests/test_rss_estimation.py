@@ -431,14 +431,19 @@ def test_nan_inf_and_too_strong_rss_are_counted_and_dropped(kind: str) -> None:
 # --------------------------------------------------------------------------------------------
 
 
-def test_ten_hertz_for_ten_minutes_keeps_the_working_set_bounded() -> None:
-    """6000 readings at 10 Hz with P0 and n unknown: the working set stays within window +
-    reservoir, the rest is folded into the prior (4 × 4 information), and the fix is good."""
+@pytest.mark.parametrize("offset_m", [10.0, 0.0])
+def test_ten_hertz_for_ten_minutes_keeps_the_working_set_bounded(offset_m: float) -> None:
+    """6000 readings at 10 Hz with P0 and n unknown, on a circle of 12 m radius whose centre is
+    ``offset_m`` from the beacon: the working set stays within window + reservoir, the rest is
+    folded into the prior (4 × 4 information and the 5 × 5 bilinear term), and the fix is good
+    and honest. Off-centre the range varies (2-22 m) and n is learnt; centred on the beacon the
+    range is constant and n is never told apart from P0 (its 1-σ stays near the prior's): the
+    fold, exact in the path loss, must not pretend otherwise."""
     rng = np.random.default_rng(8)
     n = 6000
     t = np.arange(n) / 10.0
     ang = 0.05 * t
-    sensors = np.stack((TARGET[0] + 12.0 * np.cos(ang), TARGET[1] + 12.0 * np.sin(ang),
+    sensors = np.stack((TARGET[0] + offset_m + 12.0 * np.cos(ang), TARGET[1] + 12.0 * np.sin(ang),
                         np.full(n, -ALT_M)), axis=1)
     z = TRUTH.predict_many(sensors, TARGET) + rng.normal(0.0, 3.0, n)
     est = LeastSquaresEstimator(PRIORS, window_size=400, reservoir_size=64, area=AREA,
@@ -448,10 +453,41 @@ def test_ten_hertz_for_ten_minutes_keeps_the_working_set_bounded() -> None:
         est.update(m)
         biggest = max(biggest, est.working_set_size)
     assert biggest <= 464
-    assert est.prior_count > 5000
+    assert est.prior_count > 4000
     assert est.prior_information.shape == (4, 4)
     e = est.estimate()
     assert e is not None and error(e) < 1.0 and d2(e) < CHI2_2_3SIGMA
+    assert e.path_loss_exponent_sigma is not None
+    if offset_m:
+        assert e.path_loss_exponent_sigma < 0.2
+    else:
+        assert e.path_loss_exponent_sigma > 0.3
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_folded_readings_are_exact_in_the_path_loss(seed: int) -> None:
+    """A reading folded in at θ_lin (bilinear_row) reproduces its residual exactly for any P0 and
+    n at the linearisation position, and to first order in the position away from it; the
+    fold's cost is Σ of those residuals squared."""
+    from companion.estimation.state import bilinear_row, bilinear_terms
+
+    rng = np.random.default_rng(seed)
+    state = StateModel.of(PRIORS)
+    sensors = np.column_stack((rng.uniform(-30, 30, (20, 2)), np.full(20, -ALT_M)))
+    z = rng.uniform(-90.0, -50.0, 20)
+    x_lin = np.array([rng.uniform(-20, 20), rng.uniform(-20, 20), -46.0, 2.4])
+    rows = np.array([bilinear_row(state, s, float(v), x_lin) for s, v in zip(sensors, z, strict=True)])
+    m = rows.T @ rows
+    theta = np.array([x_lin[0], x_lin[1], rng.uniform(-60, -30), rng.uniform(1.5, 4.0)])
+    exact = z - state.predict_many(sensors, theta)  # σ·e at θ
+    u, _ = bilinear_terms(state, theta)
+    np.testing.assert_allclose(rows @ u, exact, rtol=1e-9, atol=1e-9)
+    assert float(u @ m @ u) == pytest.approx(float(exact @ exact), rel=1e-9)
+    # a step of 1 cm in position: first-order agreement
+    theta2 = theta + np.array([0.01, -0.01, 0.0, 0.0])
+    u2, _ = bilinear_terms(state, theta2)
+    np.testing.assert_allclose(rows @ u2, z - state.predict_many(sensors, theta2), atol=1e-3)
 
 
 def test_full_covariance_of_a_position_state_is_the_2d_one() -> None:

@@ -18,7 +18,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from companion.estimation.state import Prior, StateModel, as_state, position_information
+from companion.estimation.state import (
+    Prior,
+    StateModel,
+    as_state,
+    bilinear_terms,
+    position_information,
+    split_prior,
+)
 from companion.estimation.types import FloatArray
 from companion.maths.measurement import MeasurementModel
 
@@ -96,6 +103,13 @@ def _prior_cost(x: FloatArray, lam: FloatArray, eta: FloatArray, c: float) -> fl
     return float(x @ lam @ x - 2.0 * eta @ x + c)
 
 
+def _bilinear_cost(state: StateModel, x: FloatArray, m: FloatArray | None) -> float:
+    if m is None:
+        return 0.0
+    u, _ = bilinear_terms(state, x)
+    return float(u @ m @ u) / state.sigma**2
+
+
 def total_cost(
     model: MeasurementModel | StateModel,
     sensors: FloatArray,
@@ -105,9 +119,13 @@ def total_cost(
     huber_k: float,
     prior: Prior,
 ) -> float:
-    """Σ ρ((z_k − h_k(x))/σ) + xᵀΛx − 2ηᵀx + c at x, ``prior`` = (Λ, η, c)."""
+    """Σ ρ((z_k − h_k(x))/σ) + xᵀΛx − 2ηᵀx + c (+ u(x)ᵀMu(x)/σ²) at x, ``prior`` = (Λ, η, c[, M])."""
     e = (z - model.predict_many(sensors, x)) / model.sigma
-    return huber_cost(e, huber_k) + _prior_cost(x, *prior)
+    lam, eta, c, m = split_prior(prior)
+    cost = huber_cost(e, huber_k) + _prior_cost(x, lam, eta, c)
+    if m is None:
+        return cost
+    return cost + _bilinear_cost(as_state(model), x, m)
 
 
 def _blocked(x: FloatArray, g: FloatArray, lo: FloatArray, hi: FloatArray) -> NDArray[np.bool_]:
@@ -130,7 +148,8 @@ def gauss_newton(
 ) -> GaussNewtonResult:
     """Robust (Huber/IRLS) Gauss–Newton on the state θ (p = 2: [north, east]; p > 2 with P0, n).
 
-    Minimises Σ ρ((z_k − h_k(θ))/σ) + θᵀΛθ − 2ηᵀθ + c. Each iteration solves
+    Minimises Σ ρ((z_k − h_k(θ))/σ) + θᵀΛθ − 2ηᵀθ + c (+ the prior's bilinear term
+    u(θ)ᵀMu(θ)/σ² when it has one, handled as the residuals it sums). Each iteration solves
     (Jᵀ W J + Λ + M) δ = Jᵀ W e + η − Λθ with J = H/σ, e the normalised residuals and W the
     Huber weights at θ, then backtracks (halving) until the cost decreases. M is μ = 1/max_range²
     on the position (the weak "within max range" regulariser); ``prior`` None means the state's
@@ -156,8 +175,8 @@ def gauss_newton(
         raise ValueError(f"z must have shape ({s.shape[0]},), got {zz.shape}")
     if x.shape != (p,):
         raise ValueError(f"x0 must have shape ({p},), got {x.shape}")
-    lam, eta, c = prior if prior is not None else state.param_prior()
-    prior_t = (lam, eta, c)
+    lam, eta, c, mb = split_prior(prior if prior is not None else state.param_prior())
+    prior_t = (lam, eta, c) if mb is None else (lam, eta, c, mb)
     mu = 1.0 / state.max_range_m**2
     reg = state.regulariser()
     step_cap = max_step_m if max_step_m is not None else 0.5 * state.max_range_m
@@ -170,7 +189,12 @@ def gauss_newton(
         e = (zz - state.predict_many(s, xx)) / sigma
         j = state.jacobian_many(s, xx) / sigma
         w = huber_weights(e, huber_k)
-        return e, j, w, huber_cost(e, huber_k) + _prior_cost(xx, lam, eta, c)
+        cost = huber_cost(e, huber_k) + _prior_cost(xx, lam, eta, c)
+        if mb is not None:
+            cost += _bilinear_cost(state, xx, mb)
+        return e, j, w, cost
+
+    inv_var = 1.0 / sigma**2
 
     e, j, w, cost = linearise(x)
     converged = False
@@ -179,6 +203,10 @@ def gauss_newton(
         jw = j * w[:, None]
         a = jw.T @ j + lam + reg  # Jᵀ W J + Λ + M
         g = jw.T @ e + eta - lam @ x  # Jᵀ W e + η − Λx
+        if mb is not None:  # the bilinear term as residuals Cᵀu/σ (M = CCᵀ): GN on them
+            u, du = bilinear_terms(state, x)
+            a = a + du.T @ mb @ du * inv_var
+            g = g - du.T @ (mb @ u) * inv_var
         held = None if lo is None or hi is None else _blocked(x, g, lo, hi)
         if held is None or not held.any():
             delta = np.linalg.solve(a, g)
@@ -225,9 +253,13 @@ def gauss_newton(
             break
     jw = j * w[:, None]
     info = jw.T @ j + lam
+    g = jw.T @ e + eta - lam @ x
+    if mb is not None:
+        u, du = bilinear_terms(state, x)
+        info = info + du.T @ mb @ du * inv_var
+        g = g - du.T @ (mb @ u) * inv_var
     at_bound = False
     if lo is not None and hi is not None:
-        g = jw.T @ e + eta - lam @ x
         at_bound = bool(_blocked(x, g, lo, hi)[:2].any())
     return GaussNewtonResult(x=x, cost=cost, info=info, iterations=it, converged=converged,
                              at_bound=at_bound)

@@ -52,7 +52,12 @@ the gate and the invalid-value rule):
   position) are rejected and counted before anything else and never reach the solver.
 - **Unknown path loss** (RSS, ``RssModel.p0_spread_db`` / ``path_loss_exponent_spread`` > 0).
   The state is [north, east, P0?, n?]; the parameters' Gaussian prior is part of the prior
-  (Λ, η, c) from the start and survives a lockout recovery. Everything above works on θ; the
+  (Λ, η, c) from the start and survives a lockout recovery. With n unknown a measurement
+  leaving the window is folded in exactly in P0 and n and linearised in the position only
+  (:func:`companion.estimation.state.bilinear_row`: the prior's bilinear term u(θ)ᵀMu(θ), 5×5):
+  P0, n and the range trade off along a curved valley, and readings linearised in all of θ
+  while n is still loose pin the prior to a point the fix later leaves (summed over hundreds
+  of readings: a fix metres off with a 1-σ that says decimetres). Everything above works on θ; the
   published ``Estimate.cov`` is the position's marginal (the position block of the inverse
   information, i.e. the inverse of its Schur complement), and ``p0_dbm``/``p0_sigma_db``,
   ``path_loss_exponent``/``path_loss_exponent_sigma`` the parameters' estimates and marginal
@@ -102,11 +107,21 @@ from companion.estimation.gauss_newton import (
     position_covariance,
 )
 from companion.estimation.kalman import innovation
-from companion.estimation.state import AreaBox, Prior, StateModel
+from companion.estimation.state import (
+    BILINEAR_DIM,
+    AreaBox,
+    Prior,
+    StateModel,
+    bilinear_row,
+    split_prior,
+)
 from companion.estimation.types import Estimate, FloatArray, Innovation, Measurement, UpdateResult
 from companion.maths.measurement import MeasurementModel, RssModel
 
-__all__ = ["PULL_WARN_AFTER", "LeastSquaresEstimator"]
+__all__ = [
+    "PULL_WARN_AFTER",
+    "LeastSquaresEstimator",
+]
 
 log = logging.getLogger(__name__)
 
@@ -120,23 +135,29 @@ PULL_WARN_AFTER = 10
 @dataclass(slots=True)
 class _Prior:
     """Information-form summary of marginalised measurements (and the parameters' Gaussian
-    prior): cost = θᵀΛθ − 2ηᵀθ + c. ``count``: marginalised measurements."""
+    prior): cost = θᵀΛθ − 2ηᵀθ + c, plus u(θ)ᵀ M u(θ)/σ² with n unknown (``m``: readings
+    folded in exactly in the path loss, :func:`bilinear_row`). ``count``: marginalised
+    measurements."""
 
     lam: FloatArray = field(default_factory=lambda: np.zeros((2, 2)))
     eta: FloatArray = field(default_factory=lambda: np.zeros(2))
     c: float = 0.0
     count: int = 0
+    m: FloatArray | None = None
 
     @classmethod
     def initial(cls, state: StateModel) -> _Prior:
         """The prior before any measurement: the parameters' (nothing for a position-only state)."""
         if state.dim == 2:
             return cls()
-        lam, eta, c = state.param_prior()
-        return cls(lam=lam, eta=eta, c=c)
+        lam, eta, c = split_prior(state.param_prior())[:3]
+        m = np.zeros((BILINEAR_DIM, BILINEAR_DIM)) if "n" in state.free else None
+        return cls(lam=lam, eta=eta, c=c, m=m)
 
     def as_tuple(self) -> Prior:
-        return self.lam, self.eta, self.c
+        if self.m is None:
+            return self.lam, self.eta, self.c
+        return self.lam, self.eta, self.c, self.m
 
 
 class LeastSquaresEstimator(Counted):
@@ -396,8 +417,14 @@ class LeastSquaresEstimator(Counted):
         e0 = (z - self._state.predict(sensor, x_lin)) / sigma
         if abs(e0) > self.gate_k:
             return
-        j = self._state.jacobian(sensor, x_lin) / sigma
         w = float(huber_weights(np.array([e0]), self.huber_k)[0])
+        if self._prior.m is not None:
+            # n unknown: exact in P0 and n, linearised in the position only (bilinear_row)
+            a = bilinear_row(self._state, sensor, z, x_lin)
+            self._prior.m = self._prior.m + w * np.outer(a, a)
+            self._prior.count += 1
+            return
+        j = self._state.jacobian(sensor, x_lin) / sigma
         b = e0 + float(j @ x_lin)
         self._prior.lam = self._prior.lam + w * np.outer(j, j)
         self._prior.eta = self._prior.eta + w * b * j

@@ -34,21 +34,30 @@ from companion.maths.measurement import (
 )
 
 __all__ = [
+    "BILINEAR_DIM",
     "PATH_LOSS_EXPONENT_BOUNDS",
     "AreaBox",
     "PathLossParam",
     "Prior",
     "StateModel",
     "as_state",
+    "bilinear_row",
+    "bilinear_terms",
     "position_information",
     "profile_params",
     "profiled_costs",
+    "split_prior",
 ]
 
 PathLossParam = Literal["p0", "n"]
 
-#: The prior as the solver takes it: (Λ, η, c) of cost = θᵀΛθ − 2ηᵀθ + c.
-Prior = tuple[FloatArray, FloatArray, float]
+#: The prior as the solver takes it: (Λ, η, c) of cost = θᵀΛθ − 2ηᵀθ + c, or (Λ, η, c, M) with
+#: the bilinear term u(θ)ᵀ M u(θ) / σ² of readings folded in with n unknown
+#: (:func:`bilinear_row`; None or absent: no such term).
+Prior = tuple[FloatArray, FloatArray, float] | tuple[FloatArray, FloatArray, float, FloatArray | None]
+
+#: Size of u(θ) = (1, P0, n, n·north, n·east).
+BILINEAR_DIM = 5
 
 #: (north_min, north_max, east_min, east_max) in metres: where the estimate may lie.
 AreaBox = tuple[float, float, float, float]
@@ -250,6 +259,49 @@ def as_state(model: MeasurementModel | StateModel) -> StateModel:
     return model if isinstance(model, StateModel) else StateModel(model)
 
 
+def split_prior(prior: Prior) -> tuple[FloatArray, FloatArray, float, FloatArray | None]:
+    """(Λ, η, c, M or None) of a 3- or 4-element prior."""
+    if len(prior) == 3:
+        return prior[0], prior[1], prior[2], None
+    return prior[0], prior[1], prior[2], prior[3]
+
+
+def bilinear_terms(state: StateModel, theta: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """u(θ) = (1, P0, n, n·north, n·east) and its Jacobian ∂u/∂θ, shape (5, p) (n unknown)."""
+    p0, n = state.params(theta)
+    u = np.array([1.0, p0, n, n * theta[0], n * theta[1]])
+    du = np.zeros((BILINEAR_DIM, state.dim))
+    du[3, 0] = du[4, 1] = n
+    for i, name in enumerate(state.free):
+        if name == "p0":
+            du[1, 2 + i] = 1.0
+        else:
+            du[2, 2 + i] = 1.0
+            du[3, 2 + i] = theta[0]
+            du[4, 2 + i] = theta[1]
+    return u, du
+
+
+def bilinear_row(state: StateModel, sensor_ned: FloatArray, z: float, x_lin: FloatArray) -> FloatArray:
+    """A reading folded in exactly in P0 and n, linearised in the position only (n unknown).
+
+    σ·e = z − P0 + n·L(x) with L(x) = 10 log10(r(x)/d0) ≈ L0 + gᵀ(x − x_lin), g = ∇L(x_lin)
+    = (10 / ln 10) Δ / r²; that is σ·e = aᵀ u(θ) with a = (z, −1, L0 − gᵀx_lin, g_n, g_e) and
+    u(θ) = (1, P0, n, n·north, n·east). Summed, Σ w aaᵀ = M is the prior's bilinear term: the
+    readings' cost, exact in the path loss (whose coupling n·L with the range is what a
+    linearisation in all of θ gets wrong while n is still loose).
+    """
+    model = state.model
+    if not isinstance(model, RssModel):
+        raise TypeError("only an RSS model has a bilinear term")
+    delta = x_lin[:2] - sensor_ned[:2]
+    r2 = float(delta @ delta + sensor_ned[2] ** 2)
+    r2 = max(r2, 1e-12)
+    l0 = 10.0 * math.log10(math.sqrt(r2) / model.d0_m)
+    g = (10.0 / math.log(10.0)) * delta / r2
+    return np.array([z, -1.0, l0 - float(g @ x_lin[:2]), g[0], g[1]])
+
+
 def profile_params(
     state: StateModel, sensors: FloatArray, z: FloatArray, positions: FloatArray, prior: Prior
 ) -> FloatArray:
@@ -258,7 +310,8 @@ def profile_params(
     z is linear in the unknown parameters q at a fixed position x: z ≈ c(x) + B(x) q with
     B's columns 1 (P0) and −10 log10(r/d0) (n). Minimising the plain (not Huber) squared
     residuals plus the prior θᵀΛθ − 2ηᵀθ + c over q is the linear solve
-    (BᵀB/σ² + Λ_qq) q = Bᵀ(z − c)/σ² + η_q − Λ_qx x, clipped to the parameters' bounds.
+    (BᵀB/σ² + Λ_qq) q = Bᵀ(z − c)/σ² + η_q − Λ_qx x, clipped to the parameters' bounds (the
+    prior's bilinear term, quadratic in q at a fixed x, joins the same solve).
     For a position-only state the positions are returned as they are.
     """
     return _profile(state, sensors, z, positions, prior)[0]
@@ -283,8 +336,11 @@ def profiled_costs(
             n = thetas[:, 2 + i]
     e = np.abs(z[None, :] - (p0[:, None] - n[:, None] * loss)) / state.sigma
     rho = np.where(e <= huber_k, e * e, 2.0 * huber_k * e - huber_k * huber_k)
-    lam, eta, c = prior
+    lam, eta, c, mb = split_prior(prior)
     prior_cost = np.einsum("gi,ij,gj->g", thetas, lam, thetas) - 2.0 * thetas @ eta + c
+    if mb is not None:
+        u = np.stack((np.ones(len(thetas)), p0, n, n * thetas[:, 0], n * thetas[:, 1]), axis=1)
+        prior_cost = prior_cost + np.einsum("gi,ij,gj->g", u, mb, u) / state.sigma**2
     return thetas, rho.sum(axis=1) + prior_cost
 
 
@@ -296,7 +352,7 @@ def _profile(
     model = state.model
     if not state.free or not isinstance(model, RssModel):
         return pos, None
-    lam, eta, _ = prior
+    lam, eta, _, mb = split_prior(prior)
     g = len(pos)
     m = len(state.free)
     delta = pos[:, None, :] - sensors[None, :, :2]  # (G, N, 2)
@@ -320,6 +376,22 @@ def _profile(
         + eta[None, 2:]
         - pos @ lam[2:, :2].T
     )
+    if mb is not None:
+        # the bilinear term at a fixed position is quadratic in q: u = u0 + B q
+        bq = np.zeros((g, BILINEAR_DIM, m))
+        for i, name in enumerate(state.free):
+            if name == "p0":
+                bq[:, 1, i] = 1.0
+            else:
+                bq[:, 2, i] = 1.0
+                bq[:, 3, i] = pos[:, 0]
+                bq[:, 4, i] = pos[:, 1]
+        u0 = np.zeros((g, BILINEAR_DIM))
+        u0[:, 0] = 1.0
+        if "p0" not in state.free:
+            u0[:, 1] = model.p0_dbm
+        a = a + np.einsum("gim,ij,gjk->gmk", bq, mb, bq) * inv_var
+        rhs = rhs - np.einsum("gim,ij,gj->gm", bq, mb, u0) * inv_var
     q = np.linalg.solve(a, rhs[..., None])[..., 0]
     out = np.empty((g, 2 + m))
     out[:, :2] = pos
