@@ -140,6 +140,19 @@ BAD: list[tuple[str, dict[str, Any], str, str]] = [
      "north_min_m"),
     ("reversed east range", {"area": {"east_min_m": 5.0, "east_max_m": -5.0}}, "area.east_max_m",
      "east_min_m"),
+    ("zero min altitude", {"vehicle": {"min_altitude_m": 0.0}}, "vehicle.min_altitude_m", "> 0"),
+    ("negative min altitude", {"vehicle": {"min_altitude_m": -2.0}}, "vehicle.min_altitude_m", "> 0"),
+    ("min altitude above max", {"vehicle": {"min_altitude_m": 12.0, "max_altitude_m": 8.0}},
+     "vehicle.min_altitude_m", "max_altitude_m"),
+    ("search altitude below min", {"vehicle": {"min_altitude_m": 12.0, "max_altitude_m": 15.0}},
+     "vehicle.search_altitude_m", "[12, 15]"),
+    ("search altitude above max", {"vehicle": {"min_altitude_m": 4.0, "max_altitude_m": 8.0}},
+     "vehicle.search_altitude_m", "[4, 8]"),
+    ("min alone above search altitude", {"vehicle": {"min_altitude_m": 11.0}},
+     "vehicle.search_altitude_m", "[11, 10]"),
+    ("max alone below search altitude", {"vehicle": {"max_altitude_m": 9.0}},
+     "vehicle.search_altitude_m", "[10, 9]"),
+    ("nan max altitude", {"vehicle": {"max_altitude_m": NAN}}, "vehicle.max_altitude_m", "finite"),
 ]
 
 
@@ -315,3 +328,13 @@ def test_bug_duplicate_yaml_key_is_rejected(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as info:
         load_config(f)
     assert "planner" in str(info.value)
+
+
+def test_altitude_bounds_default_to_the_search_altitude() -> None:
+    assert VehicleConfig().altitude_bounds_m == (10.0, 10.0)
+    cfg = config_from_dict({"vehicle": {"search_altitude_m": 8.0, "min_altitude_m": 4.0}})
+    assert cfg.vehicle.altitude_bounds_m == (4.0, 8.0)
+    cfg = config_from_dict({"vehicle": {"min_altitude_m": 4.0, "max_altitude_m": 15.0}})
+    assert cfg.vehicle.altitude_bounds_m == (4.0, 15.0)
+    cfg = config_from_dict({"vehicle": {"min_altitude_m": 10.0, "max_altitude_m": 10.0}})
+    assert cfg.vehicle.altitude_bounds_m == (10.0, 10.0)

@@ -46,6 +46,29 @@ class VehicleConfig:
     search_altitude_m: float = num(10.0, gt=0.0, le=500.0, doc="height above the target plane")
     start_north_m: float = num(0.0, doc="start position of the simulated vehicle")
     start_east_m: float = num(0.0)
+    min_altitude_m: float | None = num(None, gt=0.0, le=500.0,
+                                       doc="lowest altitude the planner may fly at; None: search_altitude_m")
+    max_altitude_m: float | None = num(None, gt=0.0, le=500.0,
+                                       doc="highest altitude the planner may fly at; None: search_altitude_m")
+    max_vertical_speed_m_s: float = num(1.0, gt=0.0, le=10.0,
+                                        doc="climb and descent rate of an altitude change")
+
+    @property
+    def altitude_bounds_m(self) -> tuple[float, float]:
+        """The operator's clearance (min, max); both are search_altitude_m when not given."""
+        lo = self.search_altitude_m if self.min_altitude_m is None else self.min_altitude_m
+        hi = self.search_altitude_m if self.max_altitude_m is None else self.max_altitude_m
+        return lo, hi
+
+    def _check(self) -> list[tuple[str, str]]:
+        lo, hi = self.altitude_bounds_m
+        if self.min_altitude_m is not None and self.max_altitude_m is not None and lo > hi:
+            return [("min_altitude_m", f"must be <= max_altitude_m ({hi:g}), got {lo:g}")]
+        if not lo <= self.search_altitude_m <= hi:
+            return [("search_altitude_m", f"must be within [min_altitude_m, max_altitude_m] = "
+                                          f"[{lo:g}, {hi:g}] (an unset bound is search_altitude_m), "
+                                          f"got {self.search_altitude_m:g}")]
+        return []
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
