@@ -11,6 +11,8 @@ vehicle:
   search_altitude_m: 10.0   # not in the paper (2-D); the slant range uses it
   start_north_m: 0.0        # not in the paper: start at the centre of the area, at rest
   start_east_m: 0.0
+  min_altitude_m: 4.0       # the operator's clearance: the planner chooses the altitude in
+  max_altitude_m: 15.0      #   [4, 15] m (RSS information about the position grows as 1/h^2)
 area:                       # search area +-35 m (targets drawn in it)
   north_min_m: -35.0
   north_max_m: 35.0

@@ -4,6 +4,8 @@ the search pipeline builds from them."""
 
 from __future__ import annotations
 
+import dataclasses
+
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +39,9 @@ def test_rss_yaml_is_the_field_beacon() -> None:
     assert cfg.beacon.rss_name == "BCN_RSS"
     # otherwise the mock demo config
     default = load_config(REPO / "configs" / "default.yaml")
-    assert cfg.vehicle == default.vehicle and cfg.area == default.area and cfg.link == default.link
+    assert cfg.vehicle.altitude_bounds_m == (4.0, 15.0)  # the altitude is the planner's to choose
+    assert dataclasses.replace(cfg.vehicle, min_altitude_m=None, max_altitude_m=None) == default.vehicle
+    assert cfg.area == default.area and cfg.link == default.link
     assert cfg.mission == default.mission and cfg.planner == default.planner
 
 

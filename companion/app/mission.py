@@ -327,7 +327,8 @@ class Mission:
     def plan_request(self, t_start: float, *, previous: Trajectory | None) -> PlanRequest:
         """The planning problem from the commanded state at ``t_start``."""
         pos, vel = self.commanded.state_at(t_start)
-        return self.search.plan_request(t_start, self.commanded.clamp_ne(pos), vel, self.altitude_m, previous)
+        return self.search.plan_request(t_start, self.commanded.clamp_ne(pos), vel,
+                                        self.commanded.altitude_at(t_start), previous)
 
     # ------------------------------------------------------------------ setpoint stream
 

@@ -2,7 +2,8 @@
 
 The setpoint stream samples :class:`Commanded` at a fixed rate and never waits on a solve; the
 replan loop hands it a new trajectory (to take over at its own start time); the failsafes brake to
-a hover. A setpoint is never NaN and never outside the search-area box.
+a hover. A setpoint is never NaN, never outside the search-area box and never outside the
+altitude bounds (``vehicle.min_altitude_m`` .. ``max_altitude_m``).
 """
 
 from __future__ import annotations
@@ -57,10 +58,23 @@ class Commanded:
         return np.array([np.clip(p[0], a.north_min_m, a.north_max_m),
                          np.clip(p[1], a.east_min_m, a.east_max_m)])
 
+    def clamp_down(self, down_m: float) -> float:
+        """``down_m`` within the altitude bounds (NED: down = -altitude)."""
+        lo, hi = self.cfg.vehicle.altitude_bounds_m
+        return float(np.clip(down_m, -hi, -lo))
+
+    def altitude_at(self, t: float) -> float:
+        """The commanded altitude at ``t`` (the plan's, within the bounds; the search altitude
+        before any plan)."""
+        traj = self._active(t)
+        if traj is None:
+            return self.altitude_m
+        return -self.clamp_down(traj.vertical(t)[0])
+
     def _brake_from(self, t: float, p: np.ndarray, v: np.ndarray) -> None:
         vc = self.cfg
         self.set(brake_trajectory(self.clamp_ne(p), v, t, vc.vehicle.max_accel_m_s2, vc.planner.order,
-                                  -self.altitude_m))
+                                  -self.altitude_at(t)))
 
     def hold_here(self) -> None:
         """Brake from the commanded (or measured) state to a hover, inside the area."""
@@ -116,6 +130,12 @@ class Commanded:
             self.clamped += 1
             v = np.where(pc == p, v, 0.0)
             a = np.where(pc == p, a, 0.0)
-        return Setpoint(north_m=float(pc[0]), east_m=float(pc[1]), down_m=float(s.down_m),
-                        vn_m_s=float(v[0]), ve_m_s=float(v[1]), vd_m_s=0.0,
-                        an_m_s2=float(a[0]), ae_m_s2=float(a[1]), ad_m_s2=0.0)
+        down, vd, ad = float(s.down_m), float(s.vd_m_s), float(s.ad_m_s2)
+        dc = self.clamp_down(down)
+        if not (math.isfinite(vd) and math.isfinite(ad)) or dc != down:
+            if dc != down:
+                self.clamped += 1
+            down, vd, ad = dc, 0.0, 0.0
+        return Setpoint(north_m=float(pc[0]), east_m=float(pc[1]), down_m=down,
+                        vn_m_s=float(v[0]), ve_m_s=float(v[1]), vd_m_s=vd,
+                        an_m_s2=float(a[0]), ae_m_s2=float(a[1]), ad_m_s2=ad)

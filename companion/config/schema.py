@@ -202,6 +202,10 @@ class PlannerConfig:
     fim_samples: int = num(12, ge=2, le=200, doc="points of the plan where the FIM is summed")
     fim: bool = True
     faithful: bool = False
+    finish: Literal["rss", "always", "never"] = "rss"
+    """Once the estimate meets the termination rule's precision, fly straight to it (no more
+    information bought): for RSS input only by default (``rss``), so that the range results of
+    before stay exactly as they were."""
     weights: WeightsConfig = field(default_factory=WeightsConfig)
     faithful_weights: WeightsConfig = field(
         default_factory=lambda: WeightsConfig(time=1.0, accel=1.0, density=100.0, fim=1.0e-4))

@@ -116,3 +116,92 @@ def fim_det_closed_form(points: FloatArray, target: FloatArray, altitude_m: floa
     pair = cross**2 / (w[:, None] * w[None, :])
     s = model.gain / model.sigma**2
     return float(s * s * np.sum(np.triu(pair, k=1)))
+
+
+def _is_casadi(x: Any) -> bool:
+    return type(x).__module__.startswith("casadi")
+
+
+def _log10(x: Any) -> Any:
+    if _is_casadi(x):
+        import casadi as ca
+
+        return ca.log10(x)
+    return np.log10(x)
+
+
+def rss_full_rows(points: Any, target: Any, altitude_m: float | Any, path_loss_exponent: float | Any,
+                  d0_m: float, unknown: tuple[str, ...]) -> list[Any]:
+    """The columns of the RSS Jacobian over [north, east, P0?, n?] at ``points`` (K, 2).
+
+    z = P0 − 10 n log10(r / d0): ∂z/∂target = (10 n / ln 10) Δ / r² (Δ = point − target),
+    ∂z/∂P0 = 1, ∂z/∂n = −10 log10(r / d0); ``unknown`` names the parameters estimated ("p0",
+    "n", in that order). Each entry is a (K,) column (the P0 column the scalar 1).
+    """
+    dx = points[:, 0] - target[0]
+    dy = points[:, 1] - target[1]
+    r2 = dx * dx + dy * dy + altitude_m * altitude_m
+    c = 10.0 * path_loss_exponent / math.log(10.0)
+    cols: list[Any] = [c * dx / r2, c * dy / r2]
+    for name in unknown:
+        if name == "p0":
+            cols.append(1.0)
+        elif name == "n":
+            cols.append(-5.0 * _log10(r2 / (d0_m * d0_m)))
+        else:
+            raise ValueError(f"unknown path-loss parameter {name!r} (p0 or n)")
+    return cols
+
+
+def schur_position_information(points: Any, target: Any, altitude_m: float | Any,
+                               path_loss_exponent: float | Any, d0_m: float, unknown: tuple[str, ...],
+                               prior: Any, scale: float | Any) -> tuple[Any, Any, Any]:
+    """(J_xx, J_xy, J_yy) of the position's information with the path loss marginalised.
+
+    J = prior + scale Σ_k a_k a_kᵀ over [north, east, P0?, n?] (``prior`` the full (2+q) × (2+q)
+    information, a_k the rows of :func:`rss_full_rows`, ``scale`` = readings per point / σ²),
+    and the position's information is the Schur complement J_pp − J_pq J_qq⁻¹ J_qp: the inverse
+    of the position block of J⁻¹. A path at constant range from the target (an orbit) adds
+    nothing to it that it does not also give P0, and the complement sees that. numpy or CasADi.
+    """
+    cols = rss_full_rows(points, target, altitude_m, path_loss_exponent, d0_m, unknown)
+    q = len(unknown)
+    k = points.shape[0]
+    if q not in (1, 2):
+        raise ValueError(f"need one or two path-loss unknowns, got {unknown!r}")
+
+    def entry(i: int, j: int) -> Any:
+        a, b = cols[i], cols[j]
+        if isinstance(a, float) and isinstance(b, float):
+            s: Any = a * b * k
+        elif isinstance(a, float):
+            s = a * _sum(b)
+        elif isinstance(b, float):
+            s = b * _sum(a)
+        else:
+            s = _sum(a * b)
+        return prior[i, j] + scale * s
+
+    upper = {(i, j): entry(i, j) for i in range(2 + q) for j in range(i, 2 + q)}
+    J: list[list[Any]] = [[upper[(min(i, j), max(i, j))] for j in range(2 + q)] for i in range(2 + q)]
+    if q == 1:
+        d = J[2][2]
+        return (J[0][0] - J[0][2] * J[0][2] / d, J[0][1] - J[0][2] * J[1][2] / d,
+                J[1][1] - J[1][2] * J[1][2] / d)
+    a, b, c = J[2][2], J[2][3], J[3][3]
+    det = a * c - b * b
+    # J_pq J_qq^-1 J_qp with J_qq^-1 = [[c, -b], [-b, a]] / det
+    def quad(i: int, j: int) -> Any:
+        return (J[i][2] * (c * J[j][2] - b * J[j][3]) + J[i][3] * (a * J[j][3] - b * J[j][2])) / det
+
+    return J[0][0] - quad(0, 0), J[0][1] - quad(0, 1), J[1][1] - quad(1, 1)
+
+
+def schur_complement(information: FloatArray, n_position: int = 2) -> FloatArray:
+    """The position block's Schur complement I_pp − I_pq I_qq⁻¹ I_qp of a full information."""
+    info = np.asarray(information, dtype=float)
+    if info.shape[0] == n_position:
+        return info.copy()
+    p, q = info[:n_position, :n_position], info[n_position:, n_position:]
+    pq = info[:n_position, n_position:]
+    return p - pq @ np.linalg.solve(q, pq.T)

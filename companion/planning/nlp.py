@@ -75,6 +75,7 @@ __all__ = [
     "GOAL_FRACTION",
     "MISIDENTIFY_COST",
     "PARAMETERS",
+    "PATH_LOSS_PARAMETERS",
     "TOGO_GOAL_FRACTION",
     "TOGO_HORIZON_S",
     "TOGO_RATE_FRACTION",
@@ -85,6 +86,7 @@ __all__ = [
     "PlannerNlp",
     "build_nlp",
     "density_domain",
+    "path_loss_unknowns",
     "time_to_go",
 ]
 
@@ -206,11 +208,26 @@ def _parameter_shapes(cfg: Config) -> dict[str, tuple[int, int]]:
         "w": (len(WEIGHT_NAMES), 1),
         "pair": (2, 2),  # the two hypotheses to tell apart (rows)
         "obs": (max(len(cfg.area.obstacles), 1), 3),  # north, east, keep-out radius
+        "full": (2 + path_loss_unknowns(cfg),) * 2,  # prior information over [north, east, P0?, n?]
+        "ple": (1, 1),  # the estimated path-loss exponent
     }
 
 
 PARAMETERS = ("p0", "v0", "phat", "info", "sig2", "dens", "alt", "inv_var", "w", "pair", "obs")
 """The NLP's parameters by name, in the order of the solver's parameter vector."""
+
+PATH_LOSS_PARAMETERS = ("full", "ple")
+"""The parameters added when the path loss is estimated (:func:`path_loss_unknowns` > 0): the
+full prior information over [north, east, P0?, n?] and the estimated path-loss exponent."""
+
+
+def path_loss_unknowns(cfg: Config) -> int:
+    """How many path-loss parameters the estimator estimates with the position (RSS: P0 and/or
+    n, those whose prior spread is > 0; range: none)."""
+    if cfg.measurement.kind != "rss":
+        return 0
+    r = cfg.measurement.rss
+    return int(r.p0_spread_db > 0.0) + int(r.path_loss_exponent_spread > 0.0)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -230,17 +247,21 @@ class PlannerNlp:
     ubx: FloatArray
     lbg: FloatArray
     ubg: FloatArray
+    names: tuple[str, ...] = PARAMETERS
+    free_altitude: bool = False
+    path_loss_unknowns: int = 0
 
     def parameters(self, **values: ArrayLike) -> FloatArray:
-        """The parameter vector from one value per name of :data:`PARAMETERS`.
+        """The parameter vector from one value per name of ``names`` (:data:`PARAMETERS`, plus
+        :data:`PATH_LOSS_PARAMETERS` when the path loss is estimated).
 
         Each value is flattened column-major (CasADi's order), so a matrix is passed as it is.
         ``ValueError`` when a value has not as many entries as its shape in ``parameter_shapes``.
         """
-        if set(values) != set(PARAMETERS):
-            raise TypeError(f"parameters takes exactly {PARAMETERS}, got {tuple(values)}")
-        flat = [np.asarray(values[name], float).reshape(-1, order="F") for name in PARAMETERS]
-        for name, v in zip(PARAMETERS, flat, strict=True):
+        if set(values) != set(self.names):
+            raise TypeError(f"parameters takes exactly {self.names}, got {tuple(values)}")
+        flat = [np.asarray(values[name], float).reshape(-1, order="F") for name in self.names]
+        for name, v in zip(self.names, flat, strict=True):
             rows, cols = self.parameter_shapes[name]
             if v.size != rows * cols:
                 raise ValueError(f"{name} must have {rows * cols} values ({rows} x {cols}), got {v.size}")
@@ -257,12 +278,19 @@ def build_nlp(cfg: Config) -> PlannerNlp:
     domain_n, domain_e = density_domain(cfg)
     var_goal = (GOAL_FRACTION * cfg.termination.max_sigma_m) ** 2
     var_go = (TOGO_GOAL_FRACTION * cfg.termination.max_sigma_m) ** 2
-    shapes = _parameter_shapes(cfg)
+    n_q = path_loss_unknowns(cfg)
+    names = PARAMETERS + (PATH_LOSS_PARAMETERS if n_q else ())
+    shapes = {k: v for k, v in _parameter_shapes(cfg).items() if k in names}
     T = ca.SX.sym("T")
     free = ca.SX.sym("c", m - 1, 2)  # c_2..c_m
-    sym = {name: ca.SX.sym(name, *shapes[name]) for name in PARAMETERS}
+    sym = {name: ca.SX.sym(name, *shapes[name]) for name in names}
     p0, v0, phat, info, sig2 = sym["p0"], sym["v0"], sym["phat"], sym["info"], sym["sig2"]
     dens, alt, inv_var, w, pair, obs = (sym[k] for k in ("dens", "alt", "inv_var", "w", "pair", "obs"))
+    alt_lo, alt_hi = cfg.vehicle.altitude_bounds_m
+    free_alt = alt_hi > alt_lo
+    # the plan's altitude: a decision between the bounds, or the current one (parameter)
+    h_var = ca.SX.sym("h") if free_alt else None
+    height = h_var if h_var is not None else alt
 
     c1 = p0 + v0 * T / m
     cp = ca.vertcat(p0, c1, free)  # (m+1, 2)
@@ -297,9 +325,22 @@ def build_nlp(cfg: Config) -> PlannerNlp:
     pts = ca.mtimes(samp, cp)  # (K, 2)
     h = cfg.measurement
     unit = fim.FimModel(kind=h.kind, sigma=1.0, path_loss_exponent=h.rss.path_loss_exponent)
-    # the unit model's entries carry the Jacobian gain already (RSS: (10 n / ln 10)^2)
-    ixx, ixy, iyy = (inv_var * v for v in fim.fim_entries(pts, phat, alt, unit))
     n_meas = h.rate_hz * T / K  # measurements represented by each sample
+    if n_q:
+        # the full information over [north, east, P0?, n?], the position's by the Schur complement
+        ple = sym["ple"]
+        gain: Any = (10.0 * ple / np.log(10.0)) ** 2
+        unknown = tuple(k for k, s in (("p0", h.rss.p0_spread_db), ("n", h.rss.path_loss_exponent_spread))
+                        if s > 0.0)
+        pos_info = fim.schur_position_information(pts, phat, height, ple, h.rss.d0_m, unknown,
+                                                  sym["full"], n_meas * inv_var)
+    else:
+        gain = unit.gain
+        pos_info = None
+    # the position-only FIM (the paper's; the faithful cost): the unit model's entries carry the
+    # Jacobian gain already (RSS: (10 n / ln 10)^2 at the configured n)
+    ixx, ixy, iyy = (inv_var * v for v in fim.fim_entries(pts, phat, height, unit))
+    n_exp: Any = sym["ple"] if n_q else h.rss.path_loss_exponent
     if pc.faithful:
         fim_det = ixx * iyy - ixy * ixy
         cost_terms = {
@@ -311,16 +352,19 @@ def build_nlp(cfg: Config) -> PlannerNlp:
             "estimate": w[4] * ca.sumsqr(end.T - phat) / (2.0 * sig2),
         }
     else:
-        jxx = info[0] + n_meas * ixx
-        jxy = info[1] + n_meas * ixy
-        jyy = info[2] + n_meas * iyy
+        if pos_info is not None:
+            jxx, jxy, jyy = pos_info
+        else:
+            jxx = info[0] + n_meas * ixx
+            jxy = info[1] + n_meas * ixy
+            jyy = info[2] + n_meas * iyy
         # posterior variance (trace of the inverse), in units of the variance goal
         var_ratio = (jxx + jyy) / (jxx * jyy - jxy * jxy + 1e-9) / var_goal
         excess = _softplus(var_ratio - 1.0, 8.0)  # ~ max(0, v - 1): free below the goal
         dist2 = ca.sumsqr(end.T - phat)
         # expected chi^2 between the two mirror hypotheses from the planned measurements
-        g_best = _predicted(pts, pair[0, :], alt, h.kind, h.rss.path_loss_exponent)
-        g_alt = _predicted(pts, pair[1, :], alt, h.kind, h.rss.path_loss_exponent)
+        g_best = _predicted(pts, pair[0, :], height, h.kind, n_exp)
+        g_alt = _predicted(pts, pair[1, :], height, h.kind, n_exp)
         disc = n_meas * inv_var * ca.sumsqr(g_best - g_alt)
         cost_terms = {
             "time": w[0] * T / T_REF_S,
@@ -333,12 +377,12 @@ def build_nlp(cfg: Config) -> PlannerNlp:
             # first leg: the expected cost of telling the wrong one of the pair
             "misidentify": w[6] / (1.0 + ca.exp(ca.fmin(disc / 2.0, 50.0))),
             # the flight the termination rule still needs after this plan, as time
-            "to_go": w[7] * time_to_go(cfg, var_go, info, jxx, jxy, jyy, inv_var, alt, unit.gain) / T_REF_S,
+            "to_go": w[7] * time_to_go(cfg, var_go, info, jxx, jxy, jyy, inv_var, height, gain) / T_REF_S,
         }
     f = sum(cost_terms.values())
 
-    x = ca.vertcat(T, ca.reshape(free, -1, 1))
-    p = ca.vertcat(*(ca.reshape(sym[name], -1, 1) for name in PARAMETERS))
+    x = ca.vertcat(T, ca.reshape(free, -1, 1), *([h_var] if h_var is not None else []))
+    p = ca.vertcat(*(ca.reshape(sym[name], -1, 1) for name in names))
     sc = pc.solver
     opts: dict[str, Any] = {
         "ipopt.print_level": sc.print_level,
@@ -357,6 +401,9 @@ def build_nlp(cfg: Config) -> PlannerNlp:
     terms = ca.Function("terms", [x, p], list(cost_terms.values()), ["x", "p"], list(cost_terms))
     lbx = [pc.min_horizon_s] + [area.north_min_m] * (m - 1) + [area.east_min_m] * (m - 1)
     ubx = [pc.max_horizon_s] + [area.north_max_m] * (m - 1) + [area.east_max_m] * (m - 1)
+    if free_alt:
+        lbx.append(alt_lo)
+        ubx.append(alt_hi)
     return PlannerNlp(
         solver=solver,
         terms=terms,
@@ -366,4 +413,7 @@ def build_nlp(cfg: Config) -> PlannerNlp:
         ubx=np.array(ubx, dtype=float),
         lbg=np.concatenate(lbg),
         ubg=np.concatenate(ubg),
+        names=names,
+        free_altitude=free_alt,
+        path_loss_unknowns=n_q,
     )

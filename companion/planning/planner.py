@@ -14,6 +14,7 @@ import threading
 import time
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from companion.config import Config
 from companion.maths.bernstein import FloatArray
@@ -87,13 +88,45 @@ class Planner:
     def _params(self, req: PlanRequest, v0: FloatArray) -> FloatArray:
         info = np.asarray(req.information, dtype=float)
         r_t = self.cfg.termination.radius_m
+        extra: dict[str, ArrayLike] = {}
+        if self._nlp.path_loss_unknowns:
+            extra = {"full": self._full_information(req, info), "ple": self._path_loss_exponent(req)}
         return self._nlp.parameters(
             p0=np.asarray(req.position_ne_m, float), v0=v0, phat=np.asarray(req.estimate_ne_m, float),
             info=[info[0, 0], info[0, 1], info[1, 1]], sig2=req.sigma_est_m**2 + r_t**2,
             dens=np.asarray(req.density_params, float), alt=req.altitude_m,
             inv_var=1.0 / self._measurement_sigma(req) ** 2,
-            w=self._request_weights(req), pair=self._pair(req), obs=self._obs,
+            w=self._request_weights(req), pair=self._pair(req), obs=self._obs, **extra,
         )
+
+    def _full_information(self, req: PlanRequest, info: FloatArray) -> FloatArray:
+        """The prior information over [north, east, P0?, n?]: the request's, or (none given, or
+        of another size) the position's beside the path-loss priors."""
+        dim = 2 + self._nlp.path_loss_unknowns
+        full = req.full_information
+        if full is not None:
+            f = np.asarray(full, dtype=float)
+            if f.shape == (dim, dim) and np.all(np.isfinite(f)):
+                return 0.5 * (f + f.T)
+        r = self.cfg.measurement.rss
+        spreads = [s for s in (r.p0_spread_db, r.path_loss_exponent_spread) if s > 0.0]
+        out = np.zeros((dim, dim))
+        out[:2, :2] = info
+        out[2:, 2:] = np.diag(1.0 / np.square(spreads))
+        return out
+
+    def _path_loss_exponent(self, req: PlanRequest) -> float:
+        n = req.path_loss_exponent
+        if n is None or not np.isfinite(n) or n <= 0:
+            return self.cfg.measurement.rss.path_loss_exponent
+        return float(n)
+
+    def _altitude_guess(self, req: PlanRequest) -> float:
+        """Where the plan's altitude starts: the previous plan's, else the commanded one."""
+        lo, hi = self.cfg.vehicle.altitude_bounds_m
+        prev = req.previous
+        h = -prev.down_m if prev is not None else req.altitude_m
+        return float(np.clip(h, lo, hi))
 
     def _request_weights(self, req: PlanRequest) -> FloatArray:
         w = (self._explore_weights if req.explore else self._weights).copy()
@@ -162,9 +195,16 @@ class Planner:
         if not (np.all(np.isfinite(params)) and np.all(np.isfinite(x0))):
             return self._fallback(req, p0, v0, "non-finite input", 0.0, 0)
         nlp = self._nlp
-        x0 = np.clip(x0, nlp.lbx, nlp.ubx)
+        lbx, ubx = nlp.lbx, nlp.ubx
+        if nlp.free_altitude:
+            h0 = self._altitude_guess(req)
+            x0 = np.concatenate([x0, [h0]])
+            if req.explore:  # no information term: nothing to choose the altitude by
+                lbx, ubx = lbx.copy(), ubx.copy()
+                lbx[-1] = ubx[-1] = h0
+        x0 = np.clip(x0, lbx, ubx)
         t0 = time.perf_counter()
-        sol = self._solver(x0=x0, p=params, lbx=nlp.lbx, ubx=nlp.ubx, lbg=nlp.lbg, ubg=nlp.ubg)
+        sol = self._solver(x0=x0, p=params, lbx=lbx, ubx=ubx, lbg=nlp.lbg, ubg=nlp.ubg)
         elapsed = time.perf_counter() - t0
         stats = self._solver.stats()
         status = str(stats.get("return_status", "unknown"))
@@ -188,7 +228,11 @@ class Planner:
         free = np.column_stack([x[1:m], x[m:2 * m - 1]])
         c1 = p0 + v0 * T / m
         cp = np.vstack([p0, c1, free])
-        return Trajectory(cp, req.t_start_s, req.t_start_s + T, -req.altitude_m)
+        if not self._nlp.free_altitude:
+            return Trajectory(cp, req.t_start_s, req.t_start_s + T, -req.altitude_m)
+        vc = self.cfg.vehicle
+        traj = Trajectory(cp, req.t_start_s, req.t_start_s + T, -float(x[2 * m - 1]))
+        return traj.with_climb(-req.altitude_m, vc.max_vertical_speed_m_s, vc.max_accel_m_s2)
 
     def _fallback(self, req: PlanRequest, p0: FloatArray, v0: FloatArray, status: str,
                   elapsed: float, iters: int) -> PlanResult:

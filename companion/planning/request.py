@@ -21,14 +21,21 @@ class PlanRequest:
     information: FloatArray  # 2x2 information matrix of the current estimate (inverse cov)
     sigma_est_m: float
     density_params: FloatArray  # (2, max_order) elevated PDF control points
-    altitude_m: float
+    altitude_m: float  # the commanded altitude at t_start_s (the plan starts there)
     previous: Trajectory | None = None
-    explore: bool = False  # fly to ``estimate_ne_m`` only (no FIM/density terms): first leg
+    # fly to ``estimate_ne_m`` only (no FIM/density terms): the first leg, the finish (the
+    # estimate is precise enough, only arriving is missing) and the final move
+    explore: bool = False
     measurement_sigma: float | None = None  # noise of the measurements (m or dB); None: config
     alternative_ne: FloatArray | None = None  # mirror candidate of an ambiguous estimate
     # first leg only: two points the leg should tell apart (rows), e.g. the two abeam points of
     # the range circle, which a straight leg cannot; None: a leg that only flies on
     explore_pair_ne: FloatArray | None = None
+    # with the path loss estimated (RSS, P0 and/or n unknown): the estimate's full information
+    # over [north, east, P0?, n?] and its path-loss exponent; None: the position's only and the
+    # configured exponent
+    full_information: FloatArray | None = None
+    path_loss_exponent: float | None = None
 
 
 @dataclass(frozen=True, slots=True)

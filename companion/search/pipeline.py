@@ -151,7 +151,8 @@ class SearchPipeline:
 
     def plan_request(self, t_s: float, position_ne_m: FloatArray, velocity_ne_m_s: FloatArray,
                      altitude_m: float, previous: Trajectory | None) -> PlanRequest:
-        """The planning problem for a plan starting at ``t_s`` from the given state: aim at the
+        """The planning problem for a plan starting at ``t_s`` from the given state (``altitude_m``
+        the commanded altitude there): aim at the
         current estimate (or explore from a first fix), with the density of the history.
         ``previous``: the plan being flown (warm start, and the direction to explore in).
 
@@ -162,7 +163,10 @@ class SearchPipeline:
             raise ValueError("no estimate yet: nothing to plan for")
         dens = self.history.density()
         self.last_density = dens
-        return make_request(self.cfg, t_s, position_ne_m, velocity_ne_m_s, est, dens, altitude_m, previous)
+        state_estimate = getattr(self.estimator, "state_estimate", None)
+        state = state_estimate() if callable(state_estimate) else None
+        return make_request(self.cfg, t_s, position_ne_m, velocity_ne_m_s, est, dens, altitude_m, previous,
+                            state=state)
 
     def is_localized(self, position_ne_m: FloatArray) -> bool:
         """The termination test: ``position_ne_m`` is near the current estimate, and it is

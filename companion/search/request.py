@@ -10,7 +10,7 @@ from companion.maths import density
 from companion.maths.bernstein import FloatArray
 from companion.maths.trajectory import Trajectory
 from companion.planning import PlanRequest
-from companion.search.termination import is_first_fix, own_sigma
+from companion.search.termination import finishes, is_first_fix, own_sigma
 
 
 def _alternative_of(est: Estimate) -> FloatArray | None:
@@ -90,14 +90,42 @@ def explore_pair(cfg: Config, pos: FloatArray, vel: FloatArray, est: Estimate,
                       centre + r * (np.cos(phi) * d - np.sin(phi) * right)])
 
 
+def full_information_of(state: tuple[FloatArray, FloatArray] | None, est: Estimate) -> FloatArray | None:
+    """The information over the estimator's whole state [north, east, P0?, n?] (the inverse of
+    its full covariance, ``state`` = (θ, covariance) as ``state_estimate()`` gives them), with
+    the position block's Schur complement equal to the estimate's own information; None when
+    the state is the position only or not known."""
+    if state is None:
+        return None
+    cov = np.asarray(state[1], dtype=float)
+    if cov.ndim != 2 or cov.shape[0] <= 2 or cov.shape[0] != cov.shape[1] or not np.all(np.isfinite(cov)):
+        return None
+    cov = 0.5 * (cov + cov.T)
+    cov[:2, :2] = np.asarray(est.cov, dtype=float)  # the published marginal (ambiguity included)
+    cov = cov + 1e-9 * np.eye(cov.shape[0])
+    try:
+        info = np.linalg.inv(cov)
+    except np.linalg.LinAlgError:
+        return None
+    return np.asarray(0.5 * (info + info.T))
+
+
 def make_request(cfg: Config, t_s: float, pos: FloatArray, vel: FloatArray, est: Estimate,
-                 dens: density.Density2D, altitude_m: float, previous: Trajectory | None) -> PlanRequest:
-    explore = is_first_fix(est)
-    if explore:
+                 dens: density.Density2D, altitude_m: float, previous: Trajectory | None, *,
+                 state: tuple[FloatArray, FloatArray] | None = None) -> PlanRequest:
+    """The planning problem at ``t_s`` from the vehicle's state (``altitude_m`` its commanded
+    altitude), the estimate and the density; ``state`` the estimator's full (θ, covariance)."""
+    first = is_first_fix(est)
+    # the finish: the estimate is certain enough and only arriving is missing. A plan that
+    # still buys information (its goal is stricter than the rule's) would end at the estimate
+    # only after a loop, and each replan would put the arrival off by one more loop.
+    finish = not first and finishes(cfg, est)
+    explore = first or finish
+    if first:
         target = exploration_point(cfg, pos, vel, est, previous)
     else:
         target = np.array([est.north_m, est.east_m])
-    pair = explore_pair(cfg, pos, vel, est, previous) if explore else None
+    pair = explore_pair(cfg, pos, vel, est, previous) if first else None
     return PlanRequest(
         t_start_s=t_s, position_ne_m=pos, velocity_ne_m_s=vel,
         estimate_ne_m=target, information=information_of(est),
@@ -106,4 +134,6 @@ def make_request(cfg: Config, t_s: float, pos: FloatArray, vel: FloatArray, est:
         altitude_m=altitude_m, previous=None if explore else previous, explore=explore,
         alternative_ne=_alternative_of(est) if not explore else None, explore_pair_ne=pair,
         measurement_sigma=cfg.measurement.rss.sigma_db if cfg.measurement.kind == "rss"
-        else cfg.measurement.sigma_m)
+        else cfg.measurement.sigma_m,
+        full_information=full_information_of(state, est) if cfg.measurement.kind == "rss" else None,
+        path_loss_exponent=est.path_loss_exponent)

@@ -9,15 +9,30 @@ from companion.estimation import Estimate
 from companion.maths.bernstein import FloatArray
 
 
-def is_localized(cfg: Config, est: Estimate | None, position_ne_m: FloatArray) -> bool:
-    """The termination test: near the own estimate, and the estimate certain enough."""
+def meets_precision(cfg: Config, est: Estimate | None) -> bool:
+    """The estimate is certain enough for the termination rule (unambiguous, enough readings,
+    the 1-sigma radius of the position's marginal covariance at most max_sigma): only arriving
+    within r_t is missing."""
     if est is None or getattr(est, "ambiguous", False):
         return False
     tc = cfg.termination
-    if est.n_measurements < tc.min_measurements or est.sigma_m > tc.max_sigma_m:
+    return est.n_measurements >= tc.min_measurements and est.sigma_m <= tc.max_sigma_m
+
+
+def is_localized(cfg: Config, est: Estimate | None, position_ne_m: FloatArray) -> bool:
+    """The termination test: near the own estimate, and the estimate certain enough."""
+    if est is None or not meets_precision(cfg, est):
         return False
     d = float(np.hypot(position_ne_m[0] - est.north_m, position_ne_m[1] - est.east_m))
-    return d < tc.radius_m
+    return d < cfg.termination.radius_m
+
+
+def finishes(cfg: Config, est: Estimate | None) -> bool:
+    """The plan only has to arrive: the estimate meets the precision and ``planner.finish``
+    applies to this beacon's kind."""
+    mode = cfg.planner.finish
+    applies = mode == "always" or (mode == "rss" and cfg.measurement.kind == "rss")
+    return applies and not cfg.planner.faithful and meets_precision(cfg, est)
 
 
 def own_sigma(est: Estimate) -> float:

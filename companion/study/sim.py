@@ -129,6 +129,7 @@ def simulate(cfg: Config, target_ne_m: tuple[float, float], seed: int, *,
         t = k * dt_meas
         s = traj.sample(t)
         pos = s.position_ne_m
+        alt = -s.down_m  # the plan's altitude (fixed, or chosen within vehicle.*_altitude_m)
         # measurement at the current position
         sensor = np.array([pos[0], pos[1], -alt])
         z_true = truth.predict(sensor, target)
