@@ -5,7 +5,6 @@ the search pipeline builds from them."""
 from __future__ import annotations
 
 import dataclasses
-
 from pathlib import Path
 from typing import Any
 
