@@ -101,6 +101,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print(f"baseline (cold start, same process): median {b['median_ms']:.2f} ms, "
               f"p95 {b['p95_ms']:.2f} ms, "
               f"max {b['max_ms']:.2f} ms; warm/cold median ratio {out['ratio_median_warm_over_cold']:.2f}")
+        s = out.get("baseline_position_only")
+        if isinstance(s, dict):
+            print(f"baseline (position-only planner: path loss known, fixed altitude, same process): "
+                  f"median {s['median_ms']:.2f} ms, p95 {s['p95_ms']:.2f} ms, max {s['max_ms']:.2f} ms; "
+                  f"median ratio {out['ratio_median_over_position_only']:.2f}")
         if args.json:
             _write_json(args.json, out)
         return 0 if out["failures"] == 0 else 1
