@@ -8,6 +8,9 @@ Sans-I/O like the autopilot: `step(now_s, vehicle_pos_ned_m)` queues frames that
 - NAMED_VALUE_FLOAT "BCN_RSS": P0 - 10 n log10(d / d0) + N(0, sigma_dB^2), in dBm;
 - DISTANCE_SENSOR with the configured id: the noisy slant range in cm (uint16, clipped).
 
+Several beacons (one receiver component): beacon k > 0 sends ``BCN_RNGk`` / ``BCN_RSSk`` and,
+as DISTANCE_SENSOR, ``id`` k (``sensor_id``); only beacon 0 sends the receiver's HEARTBEAT.
+
 Dropout windows send nothing; with probability outlier_prob a sample is an outlier (range +U[min,
 max] m, RSS -U[min, max] dB: multipath and obstruction make both read "farther").
 """
@@ -46,8 +49,16 @@ def rss_dbm(range_m: float, p0_dbm: float, n: float, d0_m: float = 1.0) -> float
 
 class Beacon:
     def __init__(self, config: BeaconConfig, target_ned_m: tuple[float, float],
-                 rng: np.random.Generator, system_id: int = 1) -> None:
+                 rng: np.random.Generator, system_id: int = 1, *, beacon_id: int = 0,
+                 sensor_id: int | None = None) -> None:
+        if not 0 <= beacon_id <= 9:
+            raise ValueError(f"beacon_id must be 0..9, got {beacon_id}")
         self.config = config
+        self.beacon_id = beacon_id
+        self._name = (config.effective_name + (str(beacon_id) if beacon_id else "")).encode()
+        if len(self._name) > 10:
+            raise ValueError(f"NAMED_VALUE_FLOAT name {self._name!r} is longer than 10 characters")
+        self._sensor_id = config.distance_sensor_id if sensor_id is None else sensor_id
         self.target_ned_m: Vec3 = (target_ned_m[0], target_ned_m[1], 0.0)
         self._rng = rng
         self._mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=config.component_id)
@@ -72,7 +83,7 @@ class Beacon:
 
     def step(self, now_s: float, vehicle_pos_ned_m: Vec3) -> None:
         cfg = self.config
-        if cfg.send_heartbeat and now_s + 1e-9 >= self._next_hb_t:
+        if cfg.send_heartbeat and self.beacon_id == 0 and now_s + 1e-9 >= self._next_hb_t:
             self._next_hb_t += 1.0
             self._out.append(self._mav.heartbeat_encode(
                 mavlink2.MAV_TYPE_GENERIC, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
@@ -91,10 +102,10 @@ class Beacon:
         t_ms = int(now_s * 1000.0) & 0xFFFFFFFF
         if cfg.kind is BeaconKind.RSS:
             value = rss_dbm(true_r, cfg.rss_p0_dbm, cfg.rss_n, cfg.rss_d0_m) + noise - jump
-            msg = self._mav.named_value_float_encode(t_ms, cfg.effective_name.encode(), value)
+            msg = self._mav.named_value_float_encode(t_ms, self._name, value)
         elif cfg.kind is BeaconKind.RANGE:
             value = max(0.0, true_r + noise + jump)
-            msg = self._mav.named_value_float_encode(t_ms, cfg.effective_name.encode(), value)
+            msg = self._mav.named_value_float_encode(t_ms, self._name, value)
         else:
             cm = int(round((true_r + noise + jump) * 100.0))
             cm = max(DS_MIN_CM, min(DS_MAX_CM, cm))
@@ -102,6 +113,6 @@ class Beacon:
             cov = min(254, int(round((cfg.sigma * 100.0) ** 2))) if cfg.sigma > 0 else 0
             msg = self._mav.distance_sensor_encode(
                 t_ms, DS_MIN_CM, DS_MAX_CM, cm, mavlink2.MAV_DISTANCE_SENSOR_UNKNOWN,
-                cfg.distance_sensor_id, mavlink2.MAV_SENSOR_ROTATION_NONE, cov)
+                self._sensor_id, mavlink2.MAV_SENSOR_ROTATION_NONE, cov)
         self.samples.append(BeaconSample(now_s, true_r, value, outlier))
         self._out.append(msg.pack(self._mav))

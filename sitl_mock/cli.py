@@ -127,7 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where the vehicle boots, N,E (m, local NED from --home); its home is "
                         "set there")
     tg = p.add_mutually_exclusive_group()
-    tg.add_argument("--target", help="beacon position N,E (m, local NED from --home)")
+    tg.add_argument("--target", action="append", default=[],
+                    help="beacon position N,E (m, local NED from --home); repeat for several "
+                         "beacons, ids 0, 1, 2 ... in order (BCN_RNG, BCN_RNG1, ...)")
     tg.add_argument("--target-latlon", help="beacon position LAT,LON")
     p.add_argument("--beacon", choices=[k.value for k in BeaconKind] + ["none"], default="range")
     p.add_argument("--sigma", type=float, default=None,
@@ -185,9 +187,13 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
     home = GeoPoint(lat, lon, alt)
     start_n, start_e = _floats(args.start, 2, "--start")
     target: tuple[float, float] = (18.0, -12.0)
+    more: list[tuple[float, float]] = []
     if args.target:
-        n, e = _floats(args.target, 2, "--target")
-        target = (n, e)
+        if len(args.target) > 10:
+            raise ValueError("--target: at most 10 beacons (ids 0..9)")
+        pairs = [_floats(t, 2, "--target") for t in args.target]
+        target = (pairs[0][0], pairs[0][1])
+        more = [(n, e) for n, e in pairs[1:]]
     elif args.target_latlon:
         tlat, tlon = _floats(args.target_latlon, 2, "--target-latlon")
         n, e, _ = geodetic_to_ned(home, GeoPoint(tlat, tlon, alt))
@@ -222,6 +228,7 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
                          pilot_mode_changes=tuple(args.pilot_mode_change),
                          reboot_at_s=tuple(args.reboot_at))
     return MockConfig(flavour=flavour, home=home, target_ned_m=target,
+                      more_targets_ned_m=tuple(more),
                       start_ned_m=(start_n, start_e), seed=args.seed,
                       speedup=args.speedup, ekf_delay_s=args.ekf_delay,
                       ready_after_s=args.ready_after,
@@ -247,7 +254,7 @@ async def run(config: MockConfig, url: str, duration_s: float | None,
     await sitl.start()
     host, port = sitl.local_address
     print(f"sitl-mock {config.flavour.value} {url} local {host}:{port} "
-          f"target N={config.target_ned_m[0]:.2f} E={config.target_ned_m[1]:.2f}", flush=True)
+          + " ".join(f"target N={n:.2f} E={e:.2f}" for n, e in config.targets_ned_m), flush=True)
     try:
         if duration_s is None:
             await stop.wait()

@@ -101,7 +101,10 @@ class FaultConfig:
 class MockConfig:
     flavour: Flavour = Flavour.PX4
     home: GeoPoint = GeoPoint(46.55, 7.98, 2000.0)  # the local NED origin (= the EKF origin)
-    target_ned_m: tuple[float, float] = (18.0, -12.0)  # from the origin
+    target_ned_m: tuple[float, float] = (18.0, -12.0)  # from the origin; beacon 0
+    # beacons 1, 2, ... (N, E) beside beacon 0, each with its own noise stream; with any, the
+    # DISTANCE_SENSOR id of beacon k is k
+    more_targets_ned_m: tuple[tuple[float, float], ...] = ()
     start_ned_m: tuple[float, float] = (0.0, 0.0)  # where the vehicle stands at boot (N, E)
     seed: int = 0
     speedup: float = 1.0
@@ -128,11 +131,20 @@ class MockConfig:
             raise ValueError("physics_hz must be > 0")
         if self.pos_noise_m < 0:
             raise ValueError("pos_noise_m must be >= 0")
+        if len(self.more_targets_ned_m) > 9:
+            raise ValueError("at most 10 beacons (ids 0..9)")
+        if not all(math.isfinite(x) for t in self.more_targets_ned_m for x in t):
+            raise ValueError("more_targets_ned_m must be finite")
         if not all(math.isfinite(x) for x in self.start_ned_m):
             raise ValueError("start_ned_m must be finite")
         if self.ready_after_s is not None and not (
                 math.isfinite(self.ready_after_s) and self.ready_after_s >= 0):
             raise ValueError(f"ready_after_s must be a number >= 0, got {self.ready_after_s}")
+
+    @property
+    def targets_ned_m(self) -> tuple[tuple[float, float], ...]:
+        """Every beacon's position, by id."""
+        return (self.target_ned_m, *self.more_targets_ned_m)
 
     @property
     def effective_ekf_delay_s(self) -> float:

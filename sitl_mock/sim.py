@@ -34,11 +34,22 @@ class Simulation:
         ss = np.random.SeedSequence(config.seed)
         ap_ss, beacon_ss, link_ss = ss.spawn(3)
         self.autopilot = MockAutopilot(config, np.random.default_rng(ap_ss))
+        several = bool(config.more_targets_ned_m)
         self.beacon = (None if config.beacon is None else
                        Beacon(config.beacon, config.target_ned_m,
-                              np.random.default_rng(beacon_ss), config.system_id))
+                              np.random.default_rng(beacon_ss), config.system_id,
+                              sensor_id=0 if several else None))
+        self.more_beacons: list[Beacon] = []
+        if config.beacon is not None and several:
+            children = beacon_ss.spawn(len(config.more_targets_ned_m))
+            self.more_beacons = [
+                Beacon(config.beacon, target, np.random.default_rng(child), config.system_id,
+                       beacon_id=k, sensor_id=k)
+                for k, (target, child) in enumerate(zip(config.more_targets_ned_m, children,
+                                                        strict=True), start=1)]
         if self.beacon is not None and self.autopilot.signer is not None:
-            self.autopilot.signer.attach(self.beacon.codec)  # one system, one key
+            for b in (self.beacon, *self.more_beacons):
+                self.autopilot.signer.attach(b.codec)  # one system, one key
         self._link_rng = np.random.default_rng(link_ss)
         self.dt_s = 1.0 / config.physics_hz
         self.t_s = 0.0
@@ -93,6 +104,9 @@ class Simulation:
             if self.beacon is not None:
                 self.beacon.step(self.t_s, self.autopilot.state.pos_ned_m)
                 frames += self.beacon.data_to_send()
+            for b in self.more_beacons:
+                b.step(self.t_s, self.autopilot.state.pos_ned_m)
+                frames += b.data_to_send()
             self._queue_out(frames, self.t_s)
 
     def _queue_out(self, frames: list[bytes], t_s: float) -> None:

@@ -175,7 +175,8 @@ class Mission:
         self.event("config", config=as_dict(self.cfg))
         bc = self.cfg.beacon
         beacon = BeaconInputSpec(source=bc.source, range_name=bc.range_name, rss_name=bc.rss_name,
-                                 component=bc.component, sensor_id=bc.sensor_id)
+                                 component=bc.component, sensor_id=bc.sensor_id,
+                                 ids=bc.id_list)
         lc = self.cfg.link
         wall = self.wall_clock
 
@@ -472,6 +473,7 @@ class Mission:
             endpoint_stats={"frames": st.frames, "bad_frames": st.bad_frames,
                             "unknown_frames": st.unknown_frames, "invalid_values": st.invalid_values,
                             "duplicate_measurements": st.duplicate_measurements,
+                            "unknown_beacon_ids": st.unknown_beacon_ids,
                             "sent_frames": st.sent_frames,
                             "signing": None if signing is None else dataclasses.asdict(signing)},
             stopped_by=self.stop_request, causes=self.causes.chain())

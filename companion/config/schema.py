@@ -278,6 +278,16 @@ class BeaconConfig:
     component: int | None = None
     sensor_id: int = num(0, ge=0, le=255)
     silence_timeout_s: float = num(10.0, gt=0.0, doc="no measurement for this long -> hold")
+    ids: tuple[int, ...] | Literal["auto"] = (0,)
+    """The beacons searched for: ids 0..9 (``BCN_RNG`` is 0, ``BCN_RNG1`` .. ``BCN_RNG9`` the
+    others; DISTANCE_SENSOR ``id`` = beacon id when more than beacon 0 is listed), or ``auto``:
+    every id heard. The default, ``[0]``, is one beacon; a reading of another id is counted and
+    ignored."""
+
+    @property
+    def id_list(self) -> tuple[int, ...] | None:
+        """The configured ids, or None for ``auto``."""
+        return None if self.ids == "auto" else tuple(self.ids)
 
     def _check(self) -> list[tuple[str, str]]:
         out = []
@@ -287,6 +297,14 @@ class BeaconConfig:
                 out.append((key, f"must be 1 to 10 characters (NAMED_VALUE_FLOAT.name), got {v!r}"))
         if self.component is not None and not 1 <= self.component <= 255:
             out.append(("component", f"must be a component id 1..255 or null, got {self.component}"))
+        if self.ids != "auto":
+            if not self.ids:
+                out.append(("ids", "must list at least one beacon id, or be auto"))
+            elif len(set(self.ids)) != len(self.ids):
+                out.append(("ids", f"must not repeat an id, got {list(self.ids)}"))
+            elif not all(0 <= i <= 9 for i in self.ids):
+                out.append(("ids", f"must be beacon ids 0..9 (BCN_RNG, BCN_RNG1 .. BCN_RNG9), got "
+                                   f"{list(self.ids)}"))
         if self.source == "distance_sensor" and self.component is None:
             out.append(("component", "must be the beacon receiver's component id when source is "
                                      "distance_sensor, not null (any): the autopilot sends its own "
@@ -441,6 +459,9 @@ def _coerce(tp: Any, value: Any, path: str, meta: Mapping[str, Any]) -> Any:
             if len(args) < len(get_args(tp)):
                 return None
             raise ConfigError(path, "must not be empty")
+        literals = [a for a in args if get_origin(a) is Literal]
+        if literals and isinstance(value, str) and len(args) > len(literals):  # e.g. a list or "auto"
+            return _coerce(literals[0], value, path, meta)
         return _coerce(args[0], value, path, meta)
     if origin is Literal:
         choices = get_args(tp)

@@ -40,7 +40,8 @@ class Decoders:
     _bytewise_auto: bool
     _duplicates: int
     _invalid: int
-    _last_beacon: dict[tuple[int, int, str], tuple[int, float]]
+    _unknown_ids: int
+    _last_beacon: dict[tuple[int, int, str, int], tuple[int, float]]
 
     def _identify_autopilot(self, hb: Heartbeat) -> bool:
         raise NotImplementedError
@@ -223,42 +224,57 @@ class Decoders:
         if spec.component is not None and msg.get_srcComponent() != spec.component:
             return None
         name = msg.name if isinstance(msg.name, str) else bytes(msg.name).decode("ascii", "replace")
-        kind: BeaconKind
-        if name == spec.range_name:
-            kind = "range"
-        elif name == spec.rss_name:
-            kind = "rss"
-        else:
+        named = _beacon_of_name(name, spec.range_name, spec.rss_name)
+        if named is None:
+            return None
+        kind, beacon_id = named
+        if not self._listened(beacon_id):
             return None
         if not math.isfinite(msg.value):
             self._drop(msg, f"non-finite {name}")
             return None
-        if self._repeated(msg, kind, float(msg.value)):
+        if self._repeated(msg, kind, float(msg.value), beacon_id):
             return None
         return BeaconMeasurement(
             **self._src(msg, now_s), kind=kind, value=float(msg.value),
-            time_boot_s=msg.time_boot_ms / 1000.0,
+            time_boot_s=msg.time_boot_ms / 1000.0, beacon_id=beacon_id,
         )  # fmt: skip
 
     def _distance_sensor(self, msg: Any, now_s: float) -> BeaconMeasurement | None:
         spec = self.beacon
-        if spec.source != "distance_sensor" or msg.id != spec.sensor_id:
+        if spec.source != "distance_sensor":
+            return None
+        if spec.single and msg.id != spec.sensor_id:
             return None
         if spec.component is not None and msg.get_srcComponent() != spec.component:
+            return None
+        beacon_id = 0 if spec.single else int(msg.id)
+        if not self._listened(beacon_id):
             return None
         if msg.current_distance == UINT16_MAX:
             self._drop(msg, "current_distance unknown (UINT16_MAX)")
             return None
-        if self._repeated(msg, "range", float(msg.current_distance)):
+        if self._repeated(msg, "range", float(msg.current_distance), beacon_id):
             return None
         return BeaconMeasurement(
             **self._src(msg, now_s), kind="range", value=msg.current_distance / 100.0,
-            time_boot_s=msg.time_boot_ms / 1000.0,
+            time_boot_s=msg.time_boot_ms / 1000.0, beacon_id=beacon_id,
         )  # fmt: skip
 
-    def _repeated(self, msg: Any, kind: BeaconKind, raw: float) -> bool:
-        """Whether this beacon frame repeats the previous one of ``kind`` from its source."""
-        source = (msg.get_srcSystem(), msg.get_srcComponent(), kind)
+    def _listened(self, beacon_id: int) -> bool:
+        """Whether ``beacon_id`` is one of the beacons listened to; another is counted."""
+        if self.beacon.beacon_listened(beacon_id):
+            return True
+        self._unknown_ids += 1
+        level = logging.WARNING if self._unknown_ids == 1 else logging.DEBUG
+        log.log(level, "dropped a measurement of beacon %d (not in beacon.ids %s); counted in "
+                "stats.unknown_beacon_ids", beacon_id, self.beacon.ids)
+        return False
+
+    def _repeated(self, msg: Any, kind: BeaconKind, raw: float, beacon_id: int = 0) -> bool:
+        """Whether this beacon frame repeats the previous one of ``kind`` and ``beacon_id`` from
+        its source."""
+        source = (msg.get_srcSystem(), msg.get_srcComponent(), kind, beacon_id)
         stamp = (msg.time_boot_ms, raw)
         if msg.time_boot_ms == 0 or self._last_beacon.get(source) != stamp:
             self._last_beacon[source] = stamp
@@ -269,3 +285,15 @@ class Decoders:
                 "arrived twice (router loop or two routes?); counted in stats.duplicate_measurements",
                 kind, source[0], source[1], msg.time_boot_ms, raw)
         return True
+
+
+def _beacon_of_name(name: str, range_name: str, rss_name: str) -> tuple[BeaconKind, int] | None:
+    """(kind, beacon id) of a NAMED_VALUE_FLOAT name: ``range_name`` / ``rss_name`` is beacon 0,
+    the name followed by one digit 1..9 that beacon; None for any other name."""
+    kind: BeaconKind
+    for base, kind in ((range_name, "range"), (rss_name, "rss")):
+        if name == base:
+            return kind, 0
+        if len(name) == len(base) + 1 and name.startswith(base) and name[-1] in "123456789":
+            return kind, int(name[-1])
+    return None

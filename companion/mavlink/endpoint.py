@@ -126,8 +126,9 @@ class Endpoint(Decoders, Encoders):
         self._invalid = 0
         self._sent = 0
         self._duplicates = 0
-        # (system, component, kind) -> (time_boot_ms, raw value) of the last beacon measurement
-        self._last_beacon: dict[tuple[int, int, str], tuple[int, float]] = {}
+        self._unknown_ids = 0
+        # (system, component, kind, beacon id) -> (time_boot_ms, raw value) of the last measurement
+        self._last_beacon: dict[tuple[int, int, str, int], tuple[int, float]] = {}
         self._by_message: Counter[str] = Counter()
         self._decoders: dict[int, Callable[[Any, float], Event | tuple[Event, ...] | None]] = {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
@@ -159,6 +160,7 @@ class Endpoint(Decoders, Encoders):
             invalid_values=self._invalid,
             sent_frames=self._sent,
             duplicate_measurements=self._duplicates,
+            unknown_beacon_ids=self._unknown_ids,
             by_message=dict(self._by_message),
         )
 

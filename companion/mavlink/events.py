@@ -235,7 +235,9 @@ class BeaconMeasurement:
 
     ``value`` is the range in metres (``kind == "range"``) or the RSS in dBm (``kind == "rss"``);
     it is finite (NaN/inf are dropped and counted), otherwise unfiltered: gating is the
-    estimator's job. ``time_boot_s`` is the sender's clock, ``received_s`` ours.
+    estimator's job. ``time_boot_s`` is the sender's clock, ``received_s`` ours. ``beacon_id``:
+    which beacon (0 for ``BCN_RNG`` / ``BCN_RSS``, k for ``BCN_RNGk`` / ``BCN_RSSk``, the
+    DISTANCE_SENSOR ``id`` when several beacons are configured; :class:`BeaconInputSpec`).
     """
 
     system: int
@@ -244,6 +246,11 @@ class BeaconMeasurement:
     kind: BeaconKind
     value: float
     time_boot_s: float
+    beacon_id: int = 0
+
+
+MAX_BEACON_ID = 9
+"""Beacon ids are 0..9: NAMED_VALUE_FLOAT names carry one digit (``BCN_RNG1`` .. ``BCN_RNG9``)."""
 
 
 Event = (
@@ -271,6 +278,12 @@ class BeaconInputSpec:
     ``rss_name`` (dBm), names of at most 10 characters. ``source="distance_sensor"``:
     DISTANCE_SENSOR with ``id == sensor_id`` (current_distance in cm). ``component`` restricts the
     sender's component id (None = any).
+
+    Several beacons: ``range_name`` / ``rss_name`` is beacon 0 and the name followed by one digit
+    k (``BCN_RNG1`` .. ``BCN_RNG9``) beacon k. ``ids``: the beacons listened to; ``None``: every
+    id heard. A frame of another id is counted (``Stats.unknown_beacon_ids``) and dropped. With
+    only beacon 0 (the default, one beacon) a DISTANCE_SENSOR with ``id == sensor_id`` is beacon
+    0; with several, the DISTANCE_SENSOR ``id`` is the beacon id and ``sensor_id`` is not used.
     """
 
     source: Literal["named_value_float", "distance_sensor"] = "named_value_float"
@@ -278,8 +291,20 @@ class BeaconInputSpec:
     rss_name: str = "BCN_RSS"
     component: int | None = None
     sensor_id: int = 0
+    ids: tuple[int, ...] | None = (0,)
+
+    @property
+    def single(self) -> bool:
+        """One beacon, id 0: the DISTANCE_SENSOR ``sensor_id`` names it."""
+        return self.ids == (0,)
+
+    def beacon_listened(self, beacon_id: int) -> bool:
+        return 0 <= beacon_id <= MAX_BEACON_ID and (self.ids is None or beacon_id in self.ids)
 
     def __post_init__(self) -> None:
+        if self.ids is not None and (not self.ids or len(set(self.ids)) != len(self.ids)
+                                     or not all(0 <= i <= MAX_BEACON_ID for i in self.ids)):
+            raise ValueError(f"ids must be distinct beacon ids 0..{MAX_BEACON_ID} or None, got {self.ids}")
         if self.source not in ("named_value_float", "distance_sensor"):
             raise ValueError(
                 f"source must be 'named_value_float' or 'distance_sensor', not {self.source!r}"
@@ -334,7 +359,8 @@ class Stats:
     dropped for non-finite or out-of-range fields; ``by_message``: good frames per message name
     (``UNKNOWN_<id>`` for unknown ids); ``sent_frames``: frames packed for sending;
     ``duplicate_measurements``: beacon measurements dropped as a repeat of the previous one from
-    the same source (same time_boot_ms and value: one frame that arrived twice).
+    the same source (same time_boot_ms and value: one frame that arrived twice);
+    ``unknown_beacon_ids``: beacon measurements of a beacon id not listened to (dropped).
     """
 
     frames: int = 0
@@ -343,4 +369,5 @@ class Stats:
     invalid_values: int = 0
     sent_frames: int = 0
     duplicate_measurements: int = 0
+    unknown_beacon_ids: int = 0
     by_message: dict[str, int] = field(default_factory=dict)

@@ -318,7 +318,7 @@ def beacon_spec(cfg: Config) -> BeaconInputSpec:
     if bc is None:
         return BeaconInputSpec()
     return BeaconInputSpec(source=bc.source, range_name=bc.range_name, rss_name=bc.rss_name,
-                           component=bc.component, sensor_id=bc.sensor_id)  # fmt: skip
+                           component=bc.component, sensor_id=bc.sensor_id, ids=bc.id_list)  # fmt: skip
 
 
 def link_target(cfg: Config) -> tuple[int, int]:

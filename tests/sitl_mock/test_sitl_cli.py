@@ -179,7 +179,7 @@ def test_cli_negative_values_leave_other_arguments_alone() -> None:
                                         "--beacon-heartbeat", "--target=-3,4", "--wind",
                                         "1,-2,0"])
     assert (parsed.sigma, parsed.beacon_heartbeat, parsed.target, parsed.wind) == (
-        -1.0, True, "-3,4", "1,-2,0")
+        -1.0, True, ["-3,4"], "1,-2,0")
 
 
 def test_cli_runs_with_negative_values(tmp_path: Path) -> None:
