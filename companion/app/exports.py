@@ -33,6 +33,7 @@ import pymap3d
 from companion.app.result import MissionResult
 from companion.app.snapshot import sigma_ellipse_ne
 from companion.config import Config
+from companion.estimation import Estimate
 
 __all__ = ["KML_NS", "GeoFeature", "features", "to_geojson", "to_kml", "write_exports"]
 
@@ -98,21 +99,29 @@ def features(res: MissionResult, cfg: Config) -> list[GeoFeature]:
         track = np.array([(n, e) for _t, n, e in res.path])
         out.append(GeoFeature("track", "vehicle track", "LineString", _to_lonlat(track, o),
                               {"points": len(res.path), "start_s": res.path[0][0], "end_s": res.path[-1][0]}))
-    est = res.estimate
-    if est is not None:
-        beacon = 0  # the mission searches for one beacon; its id in the page and the report
-        props = {"beacon": beacon, "north_m": est.north_m, "east_m": est.east_m, "sigma_m": est.sigma_m,
-                 "cov_m2": [[float(v) if math.isfinite(v) else None for v in row]
-                            for row in np.asarray(est.cov)],
-                 "n_measurements": est.n_measurements, "ambiguous": est.ambiguous,
-                 "localized": res.localized}
-        (pt,) = _to_lonlat(np.array([[est.north_m, est.east_m]]), o)
-        out.append(GeoFeature("estimate", f"beacon {beacon} estimate", "Point", [pt], props))
-        cov = np.asarray(est.cov, dtype=float)
-        if np.all(np.isfinite(cov)):
-            ring = _to_lonlat(sigma_ellipse_ne(est.north_m, est.east_m, cov, ELLIPSE_POINTS), o)
-            out.append(GeoFeature("sigma_ellipse", f"beacon {beacon} 1-sigma ellipse", "Polygon",
-                                  _closed(ring), {"beacon": beacon, "sigma_m": est.sigma_m}))
+    fixes = res.beacon_fixes if len(res.beacon_fixes) > 1 else [(0, res.estimate, res.localized)]
+    for beacon, est, localized in fixes:
+        if est is not None:
+            out.extend(_estimate_features(beacon, est, localized, o))
+    return out
+
+
+def _estimate_features(beacon: int, est: Estimate, localized: bool,
+                       o: tuple[float, float, float]) -> list[GeoFeature]:
+    """One beacon's estimate as a Point and its 1-sigma ellipse as a Polygon."""
+    out = []
+    props = {"beacon": beacon, "north_m": est.north_m, "east_m": est.east_m, "sigma_m": est.sigma_m,
+             "cov_m2": [[float(v) if math.isfinite(v) else None for v in row]
+                        for row in np.asarray(est.cov)],
+             "n_measurements": est.n_measurements, "ambiguous": est.ambiguous,
+             "localized": localized}
+    (pt,) = _to_lonlat(np.array([[est.north_m, est.east_m]]), o)
+    out.append(GeoFeature("estimate", f"beacon {beacon} estimate", "Point", [pt], props))
+    cov = np.asarray(est.cov, dtype=float)
+    if np.all(np.isfinite(cov)):
+        ring = _to_lonlat(sigma_ellipse_ne(est.north_m, est.east_m, cov, ELLIPSE_POINTS), o)
+        out.append(GeoFeature("sigma_ellipse", f"beacon {beacon} 1-sigma ellipse", "Polygon",
+                              _closed(ring), {"beacon": beacon, "sigma_m": est.sigma_m}))
     return out
 
 

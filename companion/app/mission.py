@@ -57,6 +57,7 @@ from companion.app.supervisor import (
 )
 from companion.config import Config, as_dict
 from companion.errors import CommandRejected, CommandTimeout, CompanionError, LinkLost, VehicleError
+from companion.estimation import Estimate
 from companion.maths.trajectory import Trajectory
 from companion.mavlink.autopilot import Autopilot, autopilot_for
 from companion.mavlink.endpoint import Endpoint
@@ -69,7 +70,7 @@ from companion.mavlink.events import (
 from companion.mavlink.link import Link, LinkState
 from companion.mavlink.signing import spec_from_config
 from companion.planning import Planner, PlanRequest
-from companion.search.pipeline import SearchPipeline
+from companion.search.multi import MultiSearch
 from companion.search.tracking import TrackPoint, VehicleTrack
 
 __all__ = ["Mission", "MissionCounters", "MissionResult", "Status"]
@@ -106,7 +107,8 @@ class Mission:
         self.epoch = clock()
         self._signing = spec_from_config(cfg.link.signing)  # a bad key file stops start-up here
         self.planner = planner if planner is not None else Planner(cfg)  # built once, at start-up
-        self.search = SearchPipeline(cfg)  # track, estimator, density history
+        # track; per beacon: estimator, density history (one beacon: one SearchPipeline)
+        self.search = MultiSearch(cfg, on_localized=self._beacon_localized)
         self.track: VehicleTrack = self.search.track
         mc = cfg.mission
         self.sup = Supervisor(limits=Limits(
@@ -130,6 +132,8 @@ class Mission:
         self._last_stream_tick: float | None = None
         self._path: list[tuple[float, float, float]] = []
         self._estimates: list[tuple[float, float, float, float]] = []
+        self._beacon_estimates: dict[int, list[tuple[float, float, float, float]]] = {}
+        self._warned = 0  # the search's warnings logged so far
         self.origin: tuple[float, float, float] | None = None
         self._reason = ""
         self._jlog: JsonlLog | None = None
@@ -307,23 +311,48 @@ class Mission:
 
     def _on_measurement(self, m: BeaconMeasurement) -> None:
         t = m.received_s - self.epoch
-        out = self.search.add_measurement(t, m.value, m.kind)
+        out = self.search.add_measurement(t, m.value, m.kind, m.beacon_id)
         n, c = self.search.counts, self.counters  # the pipeline counts; the report's counters mirror it
         c.measurements, c.accepted, c.rejected, c.unpaired, c.wrong_kind = (
             n.received, n.accepted, n.rejected, n.unpaired, n.wrong_kind)
+        if out is None:  # a beacon id not searched for (counted)
+            return
         paired, res = out.measurement, out.result
         if paired is None or res is None:  # unpaired, or of the other kind
             return
         if out.accepted:
             self.last_meas_t = t
+        ids = {} if self.search.single else {"beacon": m.beacon_id}
         self.event("measurement", value=m.value, beacon_kind=m.kind, north_m=paired.sensor_north_m,
                    east_m=paired.sensor_east_m, down_m=paired.sensor_down_m, accepted=res.accepted,
-                   reason=res.reason)
+                   reason=res.reason, **ids)
         est = out.estimate
         if est is not None:
-            self._estimates.append((t, est.north_m, est.east_m, est.sigma_m))
+            row = (t, est.north_m, est.east_m, est.sigma_m)
+            self._beacon_estimates.setdefault(m.beacon_id, []).append(row)
+            if self.search.single or m.beacon_id == self.search.primary_id:
+                self._estimates.append(row)
             self.event("estimate", north_m=est.north_m, east_m=est.east_m, sigma_m=est.sigma_m,
-                       ambiguous=est.ambiguous, n=est.n_measurements)
+                       ambiguous=est.ambiguous, n=est.n_measurements, **ids)
+
+    def _beacon_localized(self, beacon_id: int, est: Estimate, t_s: float) -> None:
+        """One of several beacons localized: reported at once; the search goes on for the others."""
+        lat, lon = self.latlon(est.north_m, est.east_m)
+        where = f"{lat:.6f},{lon:.6f}" if lat is not None else f"N{est.north_m:.1f} E{est.east_m:.1f}"
+        self.statustext(f"beacon {beacon_id} found {where} +-{est.sigma_m:.1f}m", MAV_SEVERITY_NOTICE)
+        start = self.sup.search_start_s
+        self.event("beacon_localized", beacon=beacon_id, north_m=est.north_m, east_m=est.east_m,
+                   sigma_m=est.sigma_m, lat=lat, lon=lon,
+                   time_to_localize_s=None if start is None else t_s - start,
+                   left=self.search.unlocalized())
+        log.info("beacon %d localized at N %.2f E %.2f (1-sigma %.2f m); %d left", beacon_id,
+                 est.north_m, est.east_m, est.sigma_m, len(self.search.unlocalized()))
+        for w in self.search.warnings[self._warned:]:
+            log.warning("%s", w)
+            self.event("warning", text=w)
+            self.statustext(w, MAV_SEVERITY_WARNING)
+        self._warned = len(self.search.warnings)
+        self.replanner.now()  # plan for the next one
 
     def plan_request(self, t_start: float, *, previous: Trajectory | None) -> PlanRequest:
         """The planning problem from the commanded state at ``t_start``."""
@@ -464,6 +493,8 @@ class Mission:
         st, signing = endpoint.stats, endpoint.signing_stats
         self.counters.setpoints_clamped = self.commanded.clamped
         self.counters.setpoints_replaced = self.commanded.replaced
+        if not self.search.single:  # the one-beacon fields are the lowest id's
+            est = self.search.beacons[self.search.primary_id].estimate
         return MissionResult(
             localized=localized, time_to_localize_s=tt, estimate=est, origin_lla=self.origin,
             flavour=None if self.ap is None else self.ap.flavour.value, final_state=self.sup.state.value,
@@ -476,7 +507,26 @@ class Mission:
                             "unknown_beacon_ids": st.unknown_beacon_ids,
                             "sent_frames": st.sent_frames,
                             "signing": None if signing is None else dataclasses.asdict(signing)},
-            stopped_by=self.stop_request, causes=self.causes.chain())
+            stopped_by=self.stop_request, causes=self.causes.chain(), beacons=self._beacon_results(),
+            beacon_estimates={i: list(v) for i, v in self._beacon_estimates.items()},
+            beacon_fixes=[(b.beacon_id, b.estimate, b.localized_at_s is not None)
+                          for b in self.search.states()])
+
+    def _beacon_results(self) -> list[dict[str, Any]]:
+        """Each beacon's outcome for report.json (``beacons``)."""
+        start = self.sup.search_start_s
+        out = []
+        for st in self.search.states(self.now()):
+            est = st.estimate
+            lat, lon = (None, None) if est is None else self.latlon(est.north_m, est.east_m)
+            out.append({
+                "id": st.beacon_id, "localized": st.localized_at_s is not None,
+                "time_to_localize_s": None if st.localized_at_s is None or start is None
+                else st.localized_at_s - start,
+                "estimate": None if est is None else {"north_m": est.north_m, "east_m": est.east_m,
+                                                      "lat": lat, "lon": lon, "sigma_m": est.sigma_m},
+                "silent": st.silent and st.localized_at_s is None})
+        return out
 
 
 def _uncancel() -> None:

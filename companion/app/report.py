@@ -24,8 +24,10 @@ def _stats_ms(values_s: list[float]) -> dict[str, float] | None:
 
 
 def build_report(res: MissionResult, cfg: Config, *, truth_ne_m: tuple[float, float] | None = None,
-                 lat_lon: tuple[float | None, float | None] = (None, None)) -> dict[str, Any]:
-    """The machine-readable summary (``report.json``)."""
+                 lat_lon: tuple[float | None, float | None] = (None, None),
+                 truths: list[tuple[float, float]] | None = None) -> dict[str, Any]:
+    """The machine-readable summary (``report.json``). ``truths``: every beacon's true position
+    by id, when known (the demo); ``truth_ne_m`` is beacon 0's."""
     est = res.estimate
     estimate: dict[str, Any] | None = None
     error = None
@@ -55,7 +57,21 @@ def build_report(res: MissionResult, cfg: Config, *, truth_ne_m: tuple[float, fl
         "termination": {"radius_m": cfg.termination.radius_m, "max_sigma_m": cfg.termination.max_sigma_m,
                         "max_time_s": cfg.termination.max_time_s},
         "log_dir": str(res.log_dir),
+        "beacons": _beacons(res, truths if truths is not None else
+                            ([truth_ne_m] if truth_ne_m is not None else [])),
     }
+
+
+def _beacons(res: MissionResult, truths: list[tuple[float, float]]) -> list[dict[str, Any]]:
+    """Each beacon's outcome with ``error_m`` (None when its truth or estimate is not known)."""
+    out = []
+    for b in res.beacons:
+        est, i = b["estimate"], b["id"]
+        err = None
+        if est is not None and 0 <= i < len(truths):
+            err = math.hypot(est["north_m"] - truths[i][0], est["east_m"] - truths[i][1])
+        out.append({**b, "error_m": err})
+    return out
 
 
 def write_report(report: dict[str, Any], path: Path) -> None:
@@ -72,7 +88,8 @@ def _jsonable(x: Any) -> Any:
 
 
 def plot_mission(res: MissionResult, cfg: Config, path: Path, *,
-                 truth_ne_m: tuple[float, float] | None = None) -> None:
+                 truth_ne_m: tuple[float, float] | None = None,
+                 truths: list[tuple[float, float]] | None = None) -> None:
     """Path and estimates in the (east, north) plane, and estimate error / 1-sigma against time."""
     import matplotlib
 
@@ -94,7 +111,9 @@ def plot_mission(res: MissionResult, cfg: Config, path: Path, *,
         e = np.array(res.estimates)
         ax1.plot(e[:, 2], e[:, 1], ".", color="tab:orange", ms=3, alpha=0.6, label="estimates")
         ax1.plot(e[-1, 2], e[-1, 1], "x", color="tab:orange", ms=10, mew=2, label="final estimate")
-    if truth_ne_m is not None:
+    if len(res.beacon_estimates) > 1 or (truths is not None and len(truths) > 1):
+        _plot_beacons(ax1, res, truths or [])
+    elif truth_ne_m is not None:
         ax1.plot(truth_ne_m[1], truth_ne_m[0], "*", color="red", ms=14, label="true target")
     ax1.set_xlabel("east [m]")
     ax1.set_ylabel("north [m]")
@@ -108,7 +127,14 @@ def plot_mission(res: MissionResult, cfg: Config, path: Path, *,
         e = np.array(res.estimates)
         t = e[:, 0] - e[0, 0]
         ax2.semilogy(t, np.maximum(e[:, 3], 1e-3), color="tab:orange", label="estimate 1-sigma")
-        if truth_ne_m is not None:
+        if len(res.beacon_estimates) > 1 and truths:
+            for i, rows in sorted(res.beacon_estimates.items()):
+                if i < len(truths):
+                    b = np.array(rows)
+                    ax2.semilogy(b[:, 0] - e[0, 0], np.maximum(np.hypot(b[:, 1] - truths[i][0],
+                                                                       b[:, 2] - truths[i][1]), 1e-3),
+                                 lw=1, label=f"beacon {i} error")
+        elif truth_ne_m is not None:
             err = np.hypot(e[:, 1] - truth_ne_m[0], e[:, 2] - truth_ne_m[1])
             ax2.semilogy(t, np.maximum(err, 1e-3), color="tab:red", label="estimate error")
         ax2.axhline(cfg.termination.radius_m, color="0.5", ls=":", label="r_t")
@@ -124,3 +150,19 @@ def plot_mission(res: MissionResult, cfg: Config, path: Path, *,
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _plot_beacons(ax: Any, res: MissionResult, truths: list[tuple[float, float]]) -> None:
+    """Several beacons: each one's final estimate (x, with its id; filled when localized) and
+    its true position (star) when known."""
+    found = {b["id"]: b["localized"] for b in res.beacons}
+    for i, rows in sorted(res.beacon_estimates.items()):
+        e = np.array(rows)
+        ax.plot(e[-1, 2], e[-1, 1], "P" if found.get(i) else "x", color="tab:green", ms=10, mew=2)
+        ax.annotate(f"{i}" + ("" if found.get(i) else " (not localized)"), (e[-1, 2], e[-1, 1]),
+                    textcoords="offset points", xytext=(6, 6), fontsize=8, color="tab:green")
+    for tn, te in truths:
+        ax.plot(te, tn, "*", color="red", ms=12)
+    ax.plot([], [], "P", color="tab:green", label="beacon estimates (localized)")
+    if truths:
+        ax.plot([], [], "*", color="red", label="true beacons")

@@ -62,6 +62,9 @@ class MissionResult:
     endpoint_stats: dict[str, Any] = field(default_factory=dict)
     stopped_by: str | None = None  # SIGTERM, SIGINT, ...: the mission was stopped, not finished
     causes: list[dict[str, Any]] = field(default_factory=list)  # what went wrong, first first
+    beacons: list[dict[str, Any]] = field(default_factory=list)  # each beacon's outcome (report.json)
+    beacon_estimates: dict[int, list[tuple[float, float, float, float]]] = field(default_factory=dict)
+    beacon_fixes: list[tuple[int, Estimate | None, bool]] = field(default_factory=list)  # id, last, localized
 
 
 QUIET_NOTE_S = 0.5

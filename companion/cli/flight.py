@@ -22,7 +22,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import AsyncIterator, Callable, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator, Sequence
 from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -109,6 +109,16 @@ def summarize(report: dict[str, Any]) -> str:
                      f"1-sigma {est['sigma_m']:.2f} m{ll}")
     if report["estimate_error_m"] is not None:
         lines.append(f"error         : {report['estimate_error_m']:.2f} m from the true target")
+    beacons = report.get("beacons") or []
+    if len(beacons) > 1:
+        for b in beacons:
+            e = b["estimate"]
+            where = "no estimate" if e is None else f"N {e['north_m']:.2f} m, E {e['east_m']:.2f} m, " \
+                f"1-sigma {e['sigma_m']:.2f} m"
+            when = f"localized at {b['time_to_localize_s']:.1f} s" if b["localized"] and \
+                b["time_to_localize_s"] is not None else ("localized" if b["localized"] else "NOT localized")
+            err = "" if b.get("error_m") is None else f", error {b['error_m']:.2f} m"
+            lines.append(f"beacon {b['id']}      : {when}: {where}{err}")
     c = report["counters"]
     lines.append(f"measurements  : {c['accepted']} accepted, {c['rejected']} rejected, "
                  f"{c['unpaired']} unpaired; replans {c['replans']} (failures {c['planner_failures']}), "
@@ -194,13 +204,13 @@ def exit_code(report: dict[str, Any]) -> int:
 
 
 def _finish(res: MissionResult, cfg: Config, out: Path, truth: tuple[float, float] | None,
-            mission: Mission) -> dict[str, Any]:
+            mission: Mission, truths: list[tuple[float, float]] | None = None) -> dict[str, Any]:
     lat_lon: tuple[float | None, float | None] = (None, None)
     if res.estimate is not None:
         lat_lon = mission.latlon(res.estimate.north_m, res.estimate.east_m)
-    report = build_report(res, cfg, truth_ne_m=truth, lat_lon=lat_lon)
+    report = build_report(res, cfg, truth_ne_m=truth, lat_lon=lat_lon, truths=truths)
     write_report(report, out / "report.json")
-    plot_mission(res, cfg, out / "mission.png", truth_ne_m=truth)
+    plot_mission(res, cfg, out / "mission.png", truth_ne_m=truth, truths=truths)
     write_exports(res, cfg, out)  # mission.geojson, mission.kml (WGS-84, needs the origin)
     return report
 
@@ -253,7 +263,8 @@ def free_udp_port() -> int:
 
 @contextmanager
 def mock_process(flavour: str, port: int, target: tuple[float, float], seed: int, sigma: float,
-                 stats_path: Path, extra: list[str] | None = None) -> Iterator[subprocess.Popen[bytes]]:
+                 stats_path: Path, extra: list[str] | None = None,
+                 more_targets: Sequence[tuple[float, float]] = ()) -> Iterator[subprocess.Popen[bytes]]:
     """``sitl-mock`` as a subprocess sending to our UDP port; stopped with SIGINT (stats written).
 
     The mock's log goes to ``mock_stderr.log`` beside ``stats_path``: a pipe that nobody reads
@@ -262,6 +273,7 @@ def mock_process(flavour: str, port: int, target: tuple[float, float], seed: int
     """
     cmd = [sys.executable, "-m", "sitl_mock.cli", "--flavor", flavour,
            "--connect", f"udpout:127.0.0.1:{port}", f"--target={target[0]},{target[1]}",
+           *(f"--target={n},{e}" for n, e in more_targets),
            "--seed", str(seed), "--sigma", str(sigma),
            "--stats-json", str(stats_path), "--log-level", "warning", *(extra or [])]
     with open(stats_path.with_name("mock_stderr.log"), "wb") as err:
@@ -313,27 +325,32 @@ def run_demo_mission(cfg: Config, *, flavour: str, target: tuple[float, float], 
                      mock_extra: list[str] | None = None,
                      planner_factory: Callable[[Config], Planner] | None = None,
                      on_web: OnWeb | None = None,
+                     more_targets: Sequence[tuple[float, float]] = (),
                      ) -> tuple[dict[str, Any], dict[str, Any] | None]:
     """One mission against a mock subprocess; returns (report, mock stats).
 
     ``planner_factory`` builds the mission's planner from the final config (tests inject
     failing planners); by default the mission builds its own. With ``web.enabled`` the page is
     served (on a free port if the configured one is taken) and ``on_web`` called once it listens.
+    ``more_targets``: beacons 1, 2, ... beside ``target`` (beacon 0); with any, ``beacon.ids``
+    lists them all unless the config already names several.
     """
     out.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
     cfg = demo_config(cfg, port, sigma)
+    if more_targets and cfg.beacon.ids == (0,):
+        cfg = replace_path(cfg, "beacon.ids", list(range(1 + len(more_targets))))
     stats_path = out / "mock_stats.json"
     planner = None if planner_factory is None else planner_factory(cfg)
     mission = Mission(cfg, log_dir=mission_dir(out / "logs"), on_status=status, planner=planner)
-    with mock_process(flavour, port, target, seed, sigma, stats_path, mock_extra) as proc:
+    with mock_process(flavour, port, target, seed, sigma, stats_path, mock_extra, more_targets) as proc:
         res = run_mission(mission, on_web, web_any_port=True)
         if proc.poll() is not None and mission.stop_request is None:  # it failed on its own
             log_path = stats_path.with_name("mock_stderr.log")
             tail = log_path.read_text(encoding="utf-8", errors="replace").strip().splitlines()[-3:]
             raise CompanionError(f"the mock autopilot exited with status {proc.returncode}: "
                                  + (" | ".join(tail) or "no output") + f" (log: {log_path})")
-    report = _finish(res, cfg, out, target, mission)
+    report = _finish(res, cfg, out, target, mission, [target, *more_targets])
     stats = json.loads(stats_path.read_text()) if stats_path.exists() else None
     return report, stats
 
@@ -343,12 +360,15 @@ def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
     cfg = apply_overrides(cfg, args.set or [])
     out = Path(args.out)
     status = StatusLine()
-    print(f"demo: mock {args.flavour} autopilot and beacon on loopback, target at "
-          f"({args.target[0]:g}, {args.target[1]:g}) m; output in {out}", file=sys.stderr)
+    targets = args.target or [(-25.0, 15.0)]
+    where = ", ".join(f"({n:g}, {e:g})" for n, e in targets)
+    plural = "s" if len(targets) > 1 else ""
+    print(f"demo: mock {args.flavour} autopilot and beacon{plural} on loopback, target{plural} "
+          f"at {where} m; output in {out}", file=sys.stderr)
     try:
-        report, stats = run_demo_mission(cfg, flavour=args.flavour, target=args.target, seed=args.seed,
+        report, stats = run_demo_mission(cfg, flavour=args.flavour, target=targets[0], seed=args.seed,
                                          sigma=args.sigma, out=out, status=status,
-                                         on_web=print_page_url("demo"))
+                                         on_web=print_page_url("demo"), more_targets=targets[1:])
     finally:
         status.close()
     print(summarize(report))

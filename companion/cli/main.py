@@ -56,6 +56,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
         cfg = replace_path(cfg, "planner.fim", False)
     if args.faithful:
         cfg = replace_path(cfg, "planner.faithful", True)
+    targets = args.target or [(-25.0, 15.0)]
+    if len(targets) > 1:
+        return _sim_multi(cfg, targets, args)
+    args.target = targets[0]
     res = simulate(cfg, args.target, args.seed)
     s = res.summary()
     est = s["estimate"]
@@ -76,6 +80,25 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if args.json:
         _write_json(args.json, s)
     return 0 if res.localized else 1
+
+
+def _sim_multi(cfg: Any, targets: list[tuple[float, float]], args: argparse.Namespace) -> int:
+    from companion.study.multi_sim import simulate_multi
+
+    res = simulate_multi(cfg, targets, args.seed)
+    for b in res.beacons:
+        est = "no estimate" if b.estimate_ne_m is None else \
+            f"estimate ({b.estimate_ne_m[0]:.2f}, {b.estimate_ne_m[1]:.2f}) m, 1-sigma {b.sigma_m:.3f} m"
+        when = f"localized at {b.time_to_localize_s:.1f} s" if b.localized else "NOT localized"
+        print(f"beacon {b.beacon_id}      : target ({b.target_ne_m[0]:.2f}, {b.target_ne_m[1]:.2f}) m, "
+              f"{when}, {est}, error {b.error_m:.3f} m")
+    state = "ALL LOCALIZED" if res.all_localized else "NOT all localized"
+    print(f"result        : {state} ({cfg.planner.multi_beacon})")
+    print(f"t_f           : {res.time_s:.1f} s (first {res.first_s or float('nan'):.1f} s)")
+    print(f"replans       : {len(res.replans)} (failures {sum(not r.ok for r in res.replans)})")
+    if args.json:
+        _write_json(args.json, res.summary())
+    return 0 if res.all_localized else 1
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -244,7 +267,9 @@ def _add_app_parsers(sub: Any) -> None:
     d = sub.add_parser("demo", help="mock autopilot + beacon + companion on loopback, end to end")
     d.add_argument("--config", help="YAML config (default: configs/default.yaml)")
     d.add_argument("--flavour", "--flavor", dest="flavour", choices=["px4", "ardupilot"], default="px4")
-    d.add_argument("--target", type=parse_pair, default=(-25.0, 15.0), help="true target N,E in metres")
+    d.add_argument("--target", type=parse_pair, action="append", default=None,
+                   help="true target N,E in metres (default -25,15); repeat for several beacons "
+                        "(ids 0, 1, 2 ... in order)")
     d.add_argument("--seed", type=int, default=1)
     d.add_argument("--sigma", type=float, default=0.3, help="beacon range noise std dev (m)")
     d.add_argument("--out", default="out/demo", help="output directory (report.json, mission.png, logs)")
@@ -259,7 +284,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("sim", help="closed-loop simulation without MAVLink")
     s.add_argument("--config", help="YAML config (default: configs/default.yaml)")
-    s.add_argument("--target", type=parse_pair, default=(-25.0, 15.0), help="true target N,E in metres")
+    s.add_argument("--target", type=parse_pair, action="append", default=None,
+                   help="true target N,E in metres (default -25,15); repeat for several beacons")
     s.add_argument("--sigma", type=float, help="range noise std dev (m), overrides the config")
     s.add_argument("--seed", type=int, default=1)
     s.add_argument("--no-fim", action="store_true", help="drop the FIM term from the cost")

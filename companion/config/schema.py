@@ -185,6 +185,10 @@ class PlannerConfig:
     """Weights of the paper's cost as written (``faithful``): its raw det FIM (~1/sigma^4) and
     density norm (~1/m) need their own; the paper does not give its weights."""
     solver: SolverConfig = field(default_factory=SolverConfig)
+    multi_beacon: Literal["joint", "one_at_a_time"] = "joint"
+    """Several beacons: ``joint`` re-decides at each replan which beacon to fly to (the first of
+    the shortest tour through the unlocalized estimates); ``one_at_a_time`` flies to the nearest
+    unlocalized estimate until it is localized (the baseline). Both listen to every beacon."""
 
     def _check(self) -> list[tuple[str, str]]:
         out = []

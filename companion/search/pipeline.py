@@ -86,13 +86,16 @@ class SearchCounts:
 class SearchPipeline:
     """Track, estimator, density history and counters of one beacon's search. Pure: no clock."""
 
-    def __init__(self, cfg: Config, *, track_maxlen: int = TRACK_MAXLEN) -> None:
+    def __init__(self, cfg: Config, *, track_maxlen: int = TRACK_MAXLEN,
+                 track: VehicleTrack | None = None) -> None:
         self.cfg = cfg
         self.model: MeasurementModel = measurement_model(cfg)
         self.estimator: TargetEstimator = make_estimator_from_config(cfg, self.model)
         domain_n, domain_e = density_domain(cfg)
         self.history = DensityHistory(cfg, domain_n, domain_e)
-        self.track = VehicleTrack(maxlen=track_maxlen)
+        self.track = track if track is not None else VehicleTrack(maxlen=track_maxlen)
+        """The vehicle track readings are paired with (shared by the beacons of a multi-beacon
+        search: :class:`companion.search.multi.MultiSearch`)."""
         self.last_density: density.Density2D | None = None
         """The density of the last :meth:`plan_request` (for figures and logs)."""
         self._received = self._wrong_kind = self._unpaired = self._accepted = self._rejected = 0
