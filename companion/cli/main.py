@@ -141,6 +141,16 @@ def cmd_paper(args: argparse.Namespace) -> int:
 def cmd_study(args: argparse.Namespace) -> int:
     from companion.study.command import study_command
 
+    if args.spec == "multi":
+        from companion.study.multi_study import multi_command
+
+        return multi_command(beacons=args.beacons, runs=args.runs, seed=args.seed, out=args.out,
+                             workers=args.workers, scheduler=args.scheduler, dry_run=args.dry_run,
+                             config=args.config, fresh=args.fresh)
+    if args.beacons is not None:
+        print("companion study: --beacons is an option of the multi study only", file=sys.stderr)
+        return 2
+
     return study_command(spec=args.spec, runs=args.runs, seed=args.seed, out=args.out, workers=args.workers,
                          scheduler=args.scheduler, dry_run=args.dry_run, config=args.config, fresh=args.fresh)
 
@@ -179,6 +189,7 @@ def _add_study_parser(sub: Any) -> None:
     sp.add_argument("--runs", type=int, help="runs per scenario and row (default: the spec's)")
     sp.add_argument("--seed", type=int, help="seed of the draws and the noise, >= 0 (default: the spec's)")
     sp.add_argument("--config", help="base YAML config (default: the spec's, else configs/default.yaml)")
+    sp.add_argument("--beacons", type=int, help="(multi) beacons a run, 2..10 (default: the spec's, 3)")
     sp.add_argument("--out", help="output directory (default out/study/<study>); a batch started again there "
                     "flies only the runs it is missing")
     _add_batch_options(sp)

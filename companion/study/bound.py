@@ -30,3 +30,21 @@ def bound_for(cfg: Config, target_ne_m: tuple[float, float]) -> float:
     v = cfg.vehicle
     d = math.hypot(target_ne_m[0] - v.start_north_m, target_ne_m[1] - v.start_east_m)
     return lower_bound_s(d, cfg.termination.radius_m, v.max_speed_m_s, v.max_accel_m_s2)
+
+
+def tour_bound_for(cfg: Config, targets_ne_m: list[tuple[float, float]]) -> float:
+    """Several targets: the shortest open tour from the start through all of them at full speed
+    (each leg shortened by r_t), with one acceleration from rest: an omniscient lower bound."""
+    import itertools
+
+    v = cfg.vehicle
+    r_t = cfg.termination.radius_m
+    start = (v.start_north_m, v.start_east_m)
+    best = math.inf
+    for order in itertools.permutations(range(len(targets_ne_m))):
+        here, d = start, 0.0
+        for i in order:
+            d += max(math.hypot(targets_ne_m[i][0] - here[0], targets_ne_m[i][1] - here[1]) - r_t, 0.0)
+            here = targets_ne_m[i]
+        best = min(best, d)
+    return lower_bound_s(best + r_t, r_t, v.max_speed_m_s, v.max_accel_m_s2)

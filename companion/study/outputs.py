@@ -14,7 +14,7 @@ import json
 import math
 import subprocess
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,7 @@ import numpy as np
 
 from companion.study.engine import StudyOutcome
 from companion.study.figures import FIGURE_FILES, plot_tf_by_row, write_figures
-from companion.study.records import RunRecord, RunTiming
+from companion.study.records import RunRecord, RunTiming, record_names
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -64,12 +64,14 @@ def write_results_json(results: dict[str, dict[str, dict[str, Any]]], path: Path
 
 def write_runs_csv(records: Iterable[RunRecord], path: Path) -> Path:
     """One line per record; floats as ``repr`` (exact)."""
-    names = [f.name for f in fields(RunRecord)]
+    recs = list(records)
+    names = record_names(recs)
     with path.open("w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=names, lineterminator="\n")
         w.writeheader()
-        for r in records:
-            w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in asdict(r).items()})
+        for r in recs:
+            w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in asdict(r).items()
+                        if k in names})
     return path
 
 

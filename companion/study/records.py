@@ -47,6 +47,11 @@ class RunRecord:
     planner_failures: int
     ipopt_iterations: int
     error: str = ""
+    beacons: int = 1
+    """Beacons searched for; with more than one, ``localized`` is "all localized", ``t_f_s`` the
+    time the last one was, ``eloc_tf_m`` the largest error of the final estimates, the target
+    and the estimate beacon 0's, ``eloc20_m`` NaN, and ``first_s`` when the first was localized."""
+    first_s: float = math.nan
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,6 +66,15 @@ class RunTiming:
 
 
 _RECORD_FLOATS = frozenset(k for k, t in typing.get_type_hints(RunRecord).items() if t is float)
+MULTI_FIELDS = ("beacons", "first_s")
+"""The fields of a multi-beacon run, left out of the JSON and CSV forms of a one-beacon record
+(one-beacon batches write what they wrote before)."""
+
+
+def record_names(records: list[RunRecord] | None = None) -> list[str]:
+    """The columns of ``runs.csv``: the multi-beacon ones only when a record has several beacons."""
+    multi = records is not None and any(r.beacons != 1 for r in records)
+    return [f.name for f in fields(RunRecord) if multi or f.name not in MULTI_FIELDS]
 
 
 def _finite_or_none(x: float) -> float | None:
@@ -72,12 +86,16 @@ def _nan_if_none(x: float | None) -> float:
 
 
 def record_to_json(r: RunRecord) -> dict[str, Any]:
-    return {k: (_finite_or_none(v) if k in _RECORD_FLOATS else v) for k, v in asdict(r).items()}
+    d = asdict(r)
+    if r.beacons == 1:
+        for k in MULTI_FIELDS:
+            d.pop(k)
+    return {k: (_finite_or_none(v) if k in _RECORD_FLOATS else v) for k, v in d.items()}
 
 
 def record_from_json(d: dict[str, Any]) -> RunRecord:
     names = {f.name for f in fields(RunRecord)}
-    if set(d) != names:
+    if set(d) != names and set(d) != names - set(MULTI_FIELDS):
         raise ValueError(f"a run record has the keys {', '.join(sorted(names))}, got {', '.join(sorted(d))}")
     values: dict[str, Any] = {k: (_nan_if_none(v) if k in _RECORD_FLOATS else v) for k, v in d.items()}
     return RunRecord(**values)

@@ -64,7 +64,8 @@ SPECS_DIR = Path(__file__).resolve().parent / "specs"
 """The built-in studies, shipped with the package (``companion study paper``)."""
 
 _TOP_KEYS = ("study", "description", "config", "runs", "seed", "overrides", "grid", "rows", "scenarios")
-_SCENARIO_KEYS = ("name", "target", "sigma_m", "runs", "figures")
+_SCENARIO_KEYS = ("name", "target", "sigma_m", "runs", "figures", "beacons")
+MAX_BEACONS = 10
 BASE_ROW = "base"
 """The name of the one row of a spec that has neither ``rows`` nor ``grid``."""
 
@@ -121,6 +122,7 @@ class Scenario:
     sigma_m: Value | None  # None: the row's measurement.sigma_m
     runs: int | None = None  # a fixed number of runs, whatever the study's
     figures: bool = False  # flown for the figures: not in the table; time series kept
+    beacons: int = 1  # targets a run draws (each from ``target``); > 1: a multi-beacon search
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,6 +145,7 @@ class Run:
     sigma_m: float | None  # None: the row's measurement.sigma_m
     sim_seed: int
     figures: bool = False
+    more_targets_ne_m: tuple[tuple[float, float], ...] = ()  # beacons 1, 2, ... beside target_ne_m
 
     @property
     def key(self) -> tuple[str, str, int]:
@@ -188,8 +191,9 @@ class Study:
         out: list[Run] = []
         for sc in self.scenarios:
             draws = [_scenario_draw(sc, self.seed, i) for i in range(self.runs_of(sc))]
+            more = [_more_targets(sc, self.seed, i) for i in range(self.runs_of(sc))]
             for row in self.rows:
-                out.extend(Run(sc.name, row.name, i, target, sigma, sim_seed, sc.figures)
+                out.extend(Run(sc.name, row.name, i, target, sigma, sim_seed, sc.figures, more[i])
                            for i, (target, sigma, sim_seed) in enumerate(draws))
         return out
 
@@ -218,6 +222,15 @@ def _scenario_draw(sc: Scenario, seed: int, index: int) -> tuple[tuple[float, fl
     return (north, east), sigma, sim_seed
 
 
+def _more_targets(sc: Scenario, seed: int, index: int) -> tuple[tuple[float, float], ...]:
+    """Beacons 1 .. K-1 of a run: drawn like beacon 0, from a stream of their own (beacon 0's
+    draw, the sigma and the simulation seed are those of a one-beacon scenario)."""
+    if sc.beacons <= 1:
+        return ()
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(sc.code, index, 2)))
+    return tuple((_draw(sc.north_m, rng), _draw(sc.east_m, rng)) for _ in range(sc.beacons - 1))
+
+
 def spec_hash(study: Study) -> str:
     """What the runs of the study are, as 16 hex digits: the rows' configurations, the scenarios, the seed."""
     data = {
@@ -225,7 +238,8 @@ def spec_hash(study: Study) -> str:
         "rows": [[r.name, as_dict(r.config)] for r in study.rows],
         "scenarios": [{"name": s.name, "code": s.code, "north_m": _value_json(s.north_m),
                        "east_m": _value_json(s.east_m), "sigma_m": _value_json(s.sigma_m),
-                       "runs": s.runs, "figures": s.figures} for s in study.scenarios],
+                       "runs": s.runs, "figures": s.figures,
+                       **({"beacons": s.beacons} if s.beacons != 1 else {})} for s in study.scenarios],
     }
     text = json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
@@ -524,7 +538,12 @@ def _scenarios(raw: Any, base: Config, rows: Sequence[Row]) -> tuple[Scenario, .
         if not isinstance(figures, bool):
             raise SpecError(f"{path}.figures", f"must be true or false, got {figures!r}")
         n_runs = None if n is None else _check_int(n, f"{path}.runs", 1)
-        out.append(Scenario(name, k, north, east, sigma, n_runs, figures))
+        beacons = _check_int(sc.get("beacons", 1), f"{path}.beacons", 1)
+        if beacons > MAX_BEACONS:
+            raise SpecError(f"{path}.beacons", f"must be <= {MAX_BEACONS} (beacon ids 0..9), got {beacons}")
+        if beacons > 1 and figures:
+            raise SpecError(f"{path}.figures", "the figures are drawn for one-beacon scenarios only")
+        out.append(Scenario(name, k, north, east, sigma, n_runs, figures, beacons))
     if all(s.figures for s in out):
         raise SpecError("scenarios", "at least one scenario must be in the table (figures: false)")
     return tuple(out)

@@ -13,6 +13,7 @@ A run whose simulation raises is returned as a record with its error (the batch 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -20,7 +21,7 @@ from collections import OrderedDict
 from typing import TYPE_CHECKING, Any
 
 from companion.config import Config, replace_path
-from companion.study.bound import bound_for
+from companion.study.bound import bound_for, tour_bound_for
 from companion.study.figures import FigureRun
 from companion.study.records import RunRecord, RunTiming
 from companion.study.spec import Run
@@ -83,6 +84,8 @@ class StudyRunner:
     def __call__(self, run: Run) -> RunOutput:
         from companion.study.sim import simulate
 
+        if run.more_targets_ne_m:
+            return self._multi(run)
         cfg = run_config(self.row_configs[run.row], run)
         bound = bound_for(cfg, run.target_ne_m)
         t0 = time.perf_counter()
@@ -106,6 +109,36 @@ class StudyRunner:
                             float(res.time_s), res.times_s, res.path_ne_m, res.estimates_ne_m, res.errors_m,
                             res.last_density, res.replans[-1].time_s if res.replans else math.nan)
         return rec, timing, fig
+
+
+    def _multi(self, run: Run) -> RunOutput:
+        """A multi-beacon run (see :class:`RunRecord` for what its fields then mean)."""
+        from companion.study.multi_sim import simulate_multi
+
+        targets = [run.target_ne_m, *run.more_targets_ne_m]
+        cfg = replace_path(run_config(self.row_configs[run.row], run), "beacon.ids",
+                           list(range(len(targets))))
+        bound = tour_bound_for(cfg, targets)
+        t0 = time.perf_counter()
+        try:
+            res = simulate_multi(cfg, targets, run.sim_seed, planner=self._planner(run.row, cfg))
+        except Exception as exc:  # one broken run must not lose the batch; it is recorded and reported
+            log.exception("run %s/%s/%d failed", run.scenario, run.row, run.index)
+            rec = dataclasses.replace(error_record(run, cfg, f"{type(exc).__name__}: {exc}"),
+                                      beacons=len(targets))
+            return rec, RunTiming(run.scenario, run.row, run.index, time.perf_counter() - t0, ()), None
+        wall = time.perf_counter() - t0
+        b0 = res.beacons[0]
+        est = b0.estimate_ne_m if b0.estimate_ne_m is not None else (math.nan, math.nan)
+        first = res.first_s
+        rec = RunRecord(
+            run.scenario, run.row, run.index, *run.target_ne_m, cfg.measurement.sigma_m, run.sim_seed,
+            res.all_localized, float(res.time_s), float(res.max_error_m), math.nan, bound,
+            float(est[0]), float(est[1]), float(b0.sigma_m), len(res.replans),
+            sum(not r.ok for r in res.replans), sum(max(r.iterations, 0) for r in res.replans),
+            beacons=len(targets), first_s=math.nan if first is None else float(first))
+        timing = RunTiming(run.scenario, run.row, run.index, wall, tuple(r.solve_time_s for r in res.replans))
+        return rec, timing, None
 
 
 def fly(runner: StudyRunner, run: Run) -> RunOutput:
