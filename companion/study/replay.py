@@ -411,6 +411,8 @@ def replay_tlog(
                     replans.append(rec)
                     next_replan = tp.time_s + period
             elif isinstance(ev, BeaconMeasurement):
+                if ev.beacon_id != 0:  # the replay follows beacon 0 (one beacon: the only one)
+                    continue
                 t_m = ev.received_s - start_s
                 outcome = search.add_measurement(t_m, ev.value, ev.kind)
                 est = outcome.estimate
