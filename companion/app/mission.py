@@ -509,8 +509,8 @@ class Mission:
                             "signing": None if signing is None else dataclasses.asdict(signing)},
             stopped_by=self.stop_request, causes=self.causes.chain(), beacons=self._beacon_results(),
             beacon_estimates={i: list(v) for i, v in self._beacon_estimates.items()},
-            beacon_fixes=[(b.beacon_id, b.estimate, b.localized_at_s is not None)
-                          for b in self.search.states()])
+            beacon_fixes=[(b.beacon_id, b.estimate, b.localized_at_s is not None or
+                           (self.search.single and localized)) for b in self.search.states()])
 
     def _beacon_results(self) -> list[dict[str, Any]]:
         """Each beacon's outcome for report.json (``beacons``)."""
@@ -519,13 +519,13 @@ class Mission:
         for st in self.search.states(self.now()):
             est = st.estimate
             lat, lon = (None, None) if est is None else self.latlon(est.north_m, est.east_m)
+            at = self.localized_at if self.search.single else st.localized_at_s  # one beacon: the mission's
             out.append({
-                "id": st.beacon_id, "localized": st.localized_at_s is not None,
-                "time_to_localize_s": None if st.localized_at_s is None or start is None
-                else st.localized_at_s - start,
+                "id": st.beacon_id, "localized": at is not None,
+                "time_to_localize_s": None if at is None or start is None else at - start,
                 "estimate": None if est is None else {"north_m": est.north_m, "east_m": est.east_m,
                                                       "lat": lat, "lon": lon, "sigma_m": est.sigma_m},
-                "silent": st.silent and st.localized_at_s is None})
+                "silent": st.silent and at is None})
         return out
 
 

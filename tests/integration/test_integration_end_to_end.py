@@ -31,6 +31,12 @@ def test_mission_localizes_the_target_within_limits(run_mission, flavor: str) ->
     est = rep["estimate"]
     assert math.hypot(est["north_m"] - target[0], est["east_m"] - target[1]) == pytest.approx(
         rep["estimate_error_m"])
+    # one beacon: report.json's beacons list it with the one-beacon fields' values
+    (b,) = rep["beacons"]
+    assert (b["id"], b["localized"], b["time_to_localize_s"], b["error_m"]) == (
+        0, True, rep["time_to_localize_s"], rep["estimate_error_m"])
+    assert (b["estimate"]["north_m"], b["estimate"]["lat"]) == (est["north_m"], est["lat"])
+    assert not run.kind("beacon_localized")  # one beacon: reported once, as before (LOCALIZED)
     # the estimate's geodetic position is consistent with its local one (EKF origin 46.55, 7.98;
     # home, where the vehicle armed, is START from it: ArduPilot's HOME_POSITION does not say so)
     assert est["lat"] is not None and est["lon"] is not None
