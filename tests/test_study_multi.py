@@ -51,7 +51,7 @@ def test_refuses_bad_beacons(beacons: Any, reason: str) -> None:
     assert info.value.path == "scenarios.A.beacons" and reason in info.value.reason
 
 
-def _rec(beacons: int = 1, first: float = math.nan, **kw: Any) -> RunRecord:
+def _rec(beacons: int = 1, first: float | None = None, **kw: Any) -> RunRecord:
     base = dict(scenario="M", variant="joint", index=0, target_north_m=1.0, target_east_m=2.0, sigma_m=0.3,
                 sim_seed=7, localized=True, t_f_s=80.0, eloc_tf_m=0.2, eloc20_m=math.nan, bound_s=50.0,
                 estimate_north_m=1.1, estimate_east_m=2.1, estimate_sigma_m=0.1, replans=10,
@@ -76,7 +76,7 @@ def test_one_beacon_records_keep_their_forms(tmp_path: Path) -> None:
 def test_multi_row_statistics() -> None:
     recs = [_rec(beacons=3, first=20.0, t_f_s=80.0, eloc_tf_m=0.2),
             _rec(beacons=3, first=30.0, t_f_s=100.0, eloc_tf_m=0.5, index=1),
-            _rec(beacons=3, first=math.nan, t_f_s=400.0, eloc_tf_m=9.0, localized=False, index=2)]
+            _rec(beacons=3, first=None, t_f_s=400.0, eloc_tf_m=9.0, localized=False, index=2)]
     row = multi_row(recs)
     assert (row["runs"], row["all_localized"], row["beacons"]) == (3, 2, 3)
     assert row["mean_tf_s"] == pytest.approx(580.0 / 3) and row["median_tf_s"] == 100.0

@@ -49,7 +49,7 @@ def multi_row(records: Iterable[RunRecord]) -> dict[str, Any]:
     if not recs:
         raise ValueError("no runs to summarize")
     tf = np.array([r.t_f_s for r in recs])
-    first = np.array([r.first_s for r in recs])
+    first = np.array([math.nan if r.first_s is None else r.first_s for r in recs])
     etf = np.array([r.eloc_tf_m for r in recs])
     bound = np.array([r.bound_s for r in recs])
     ok = np.isfinite(first)

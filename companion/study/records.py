@@ -51,7 +51,7 @@ class RunRecord:
     """Beacons searched for; with more than one, ``localized`` is "all localized", ``t_f_s`` the
     time the last one was, ``eloc_tf_m`` the largest error of the final estimates, the target
     and the estimate beacon 0's, ``eloc20_m`` NaN, and ``first_s`` when the first was localized."""
-    first_s: float = math.nan
+    first_s: float | None = None  # None: one beacon, or none localized (not NaN: records compare equal)
 
 
 @dataclass(frozen=True, slots=True)

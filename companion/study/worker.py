@@ -136,7 +136,7 @@ class StudyRunner:
             res.all_localized, float(res.time_s), float(res.max_error_m), math.nan, bound,
             float(est[0]), float(est[1]), float(b0.sigma_m), len(res.replans),
             sum(not r.ok for r in res.replans), sum(max(r.iterations, 0) for r in res.replans),
-            beacons=len(targets), first_s=math.nan if first is None else float(first))
+            beacons=len(targets), first_s=None if first is None else float(first))
         timing = RunTiming(run.scenario, run.row, run.index, wall, tuple(r.solve_time_s for r in res.replans))
         return rec, timing, None
 
