@@ -318,7 +318,7 @@ def beacon_spec(cfg: Config) -> BeaconInputSpec:
     if bc is None:
         return BeaconInputSpec()
     return BeaconInputSpec(source=bc.source, range_name=bc.range_name, rss_name=bc.rss_name,
-                           component=bc.component, sensor_id=bc.sensor_id)  # fmt: skip
+                           component=bc.component, sensor_id=bc.sensor_id, ids=bc.id_list)  # fmt: skip
 
 
 def link_target(cfg: Config) -> tuple[int, int]:
@@ -411,6 +411,8 @@ def replay_tlog(
                     replans.append(rec)
                     next_replan = tp.time_s + period
             elif isinstance(ev, BeaconMeasurement):
+                if ev.beacon_id != 0:  # the replay follows beacon 0 (one beacon: the only one)
+                    continue
                 t_m = ev.received_s - start_s
                 outcome = search.add_measurement(t_m, ev.value, ev.kind)
                 est = outcome.estimate
