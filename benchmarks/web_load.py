@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import resource
@@ -98,6 +99,29 @@ def tree_cpu_s(root: int) -> float:
     return sum(table[p][1] for p in descendants(root, table)) / os.sysconf("SC_CLK_TCK")
 
 
+def cpu_by_kind(root: int) -> dict[str, float]:
+    """CPU seconds of the living processes under ``root`` by Chromium process kind (its
+    ``--type=`` switch: renderer, gpu-process, utility, zygote; "browser" without one; "driver"
+    for Playwright's node driver)."""
+    table = proc_table()
+    out: dict[str, float] = {}
+    for pid in descendants(root, table):
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                argv = f.read().replace(b"\0", b" ").split()  # Chromium rewrites its own as one string
+        except OSError:
+            continue
+        kind = "browser" if argv and b"chrom" in argv[0] else "driver"
+        for a in argv:
+            if a.startswith(b"--type="):
+                kind = a[7:].decode(errors="replace")
+        out[kind] = out.get(kind, 0.0) + table[pid][1] / os.sysconf("SC_CLK_TCK")
+    return out
+
+
+PAGE_METRICS = ("TaskDuration", "ScriptDuration", "LayoutDuration", "RecalcStyleDuration")
+
+
 def renice_tree(root: int, nice: int, spare_sid: int) -> None:
     """The niceness of every process under ``root`` and of their autogroups (sessions), except
     the autogroup of session ``spare_sid`` (the benchmark's: an autogroup's niceness is the
@@ -124,6 +148,7 @@ def open_pages(url: str, n: int, nice: int = 0, spare_sid: int = -1) -> int:
         if nice:
             renice_tree(os.getpid(), nice, spare_sid)
         launched_s = tree_cpu_s(os.getpid())
+        launched_kind = cpu_by_kind(os.getpid())
         print("ready", flush=True)
         deadline = time.monotonic() + 120.0
         for page in pages:
@@ -137,7 +162,21 @@ def open_pages(url: str, n: int, nice: int = 0, spare_sid: int = -1) -> int:
                     time.sleep(0.2)
         if nice:  # the renderers started with the pages
             renice_tree(os.getpid(), nice, spare_sid)
+        cdp = [page.context.new_cdp_session(page) for page in pages]
+        for c in cdp:
+            c.send("Performance.enable")
         sys.stdin.read()  # until the parent closes it
+        # what the renderers' main threads spent, summed over the pages (Chrome's Performance domain)
+        totals = dict.fromkeys(PAGE_METRICS, 0.0)
+        for c in cdp:
+            with contextlib.suppress(Error):
+                for m in c.send("Performance.getMetrics")["metrics"]:
+                    if m["name"] in totals:
+                        totals[m["name"]] += float(m["value"])
+        kinds = cpu_by_kind(os.getpid())
+        by_kind = {k: round(v - launched_kind.get(k, 0.0), 2) for k, v in sorted(kinds.items())}
+        print("page " + json.dumps({"main_thread_s": {k: round(v, 2) for k, v in totals.items()},
+                                    "cpu_s_by_process": by_kind}), flush=True)
         print(f"cpu_s {tree_cpu_s(os.getpid()) - launched_s:.2f}", flush=True)
         for page in pages:
             page.context.browser.close()  # type: ignore[union-attr]
@@ -213,6 +252,7 @@ def one_run(n: int, seed: int, out: Path, nice: int) -> dict[str, Any]:
     load0 = os.getloadavg()[0]
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     browser_cpu_s = None
+    browser_detail: dict[str, Any] | None = None
     try:
         result = bench_stream(cfg, seed=seed, out=out / f"browsers{n}", on_web=on_web)
     finally:
@@ -220,8 +260,11 @@ def one_run(n: int, seed: int, out: Path, nice: int) -> dict[str, Any]:
         for h in helpers:
             try:
                 said, _ = h.communicate("", timeout=60)  # closes its stdin: the mission ended
-                said = said.strip()
-                browser_cpu_s = float(said.split()[-1]) if said.startswith("cpu_s") else None
+                for line in said.splitlines():
+                    if line.startswith("cpu_s "):
+                        browser_cpu_s = float(line.split()[-1])
+                    elif line.startswith("page "):
+                        browser_detail = json.loads(line[5:])
             except subprocess.TimeoutExpired:
                 h.send_signal(signal.SIGTERM)
                 h.wait(10)
@@ -242,7 +285,8 @@ def one_run(n: int, seed: int, out: Path, nice: int) -> dict[str, Any]:
             "companion_cpu_s": (cpu1.ru_utime + cpu1.ru_stime) - (cpu0.ru_utime + cpu0.ru_stime),
             "load_avg_1min": [load0, os.getloadavg()[0]],
             "probe": probe_summary(probe, ticks[0]),
-            "browser_cpu_s": browser_cpu_s}
+            "browser_cpu_s": browser_cpu_s, "browsers_detail": browser_detail,
+            "bytes_to_pages": web.get("bytes_sent", 0)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -276,6 +320,13 @@ def main(argv: list[str] | None = None) -> int:
               f"{'-' if r['browser_cpu_s'] is None else format(r['browser_cpu_s'], '.1f')}")
         cpu = "" if pr["late"] == 0 else (f", the loop's thread using {pr['cpu_in_late_median_ms']:.1f} ms "
                                           f"CPU in them (median; max {pr['cpu_in_late_max_ms']:.1f} ms)")
+        if r["browsers_detail"]:
+            d = r["browsers_detail"]
+            mt = ", ".join(f"{k.removesuffix('Duration').lower()} {v:.1f}"
+                           for k, v in d["main_thread_s"].items())
+            pk = ", ".join(f"{k} {v:.1f}" for k, v in d["cpu_s_by_process"].items())
+            print(f"{'':>8} browsers' CPU s by process: {pk}; pages' main threads (s): {mt}; "
+                  f"{r['bytes_to_pages'] / 1e6:.1f} MB sent to the pages")
         print(f"{'':>8} load average {r['load_avg_1min'][0]:.1f} -> {r['load_avg_1min'][1]:.1f}; "
               f"probe: {pr['late']} of {pr['ticks']} ticks > {PROBE_LATE_S * 1e3:.0f} ms late{cpu}",
               flush=True)
