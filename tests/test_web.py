@@ -204,13 +204,13 @@ def test_snapshot_shows_the_path_estimate_ellipse_density_setpoint_and_link(tmp_
     ge = np.linspace(*d["east_m"], len(d["f_east"]))
     assert abs(gn[int(np.argmax(d["f_north"]))] - TARGET[0]) < 5.0
     assert abs(ge[int(np.argmax(d["f_east"]))] - TARGET[1]) < 5.0
-    # the setpoint is the active trajectory at "now"; the plan runs from there to its end
+    # the setpoint is the active trajectory at "now"; the plan is that trajectory, start to end
     traj = mission.commanded.current
     assert traj is not None
     s = traj.sample(mission.now())
     shown = [snap["setpoint"]["north_m"], snap["setpoint"]["east_m"]]
     assert shown == pytest.approx(list(s.position_ne_m), abs=1e-3)
-    assert snap["plan"][0] == pytest.approx(list(s.position_ne_m), abs=0.01)
+    assert snap["plan"][0] == pytest.approx(list(traj.sample(traj.t0_s).position_ne_m), abs=0.01)
     assert snap["plan"][-1] == pytest.approx([0.0, 10.0], abs=0.01)
     # link health: 80 frames in the 1 s between the two snapshots; the heartbeat's age
     link = snap["link"]
@@ -234,6 +234,8 @@ def test_snapshot_reads_and_never_advances_the_commanded_trajectory(tmp_path: Pa
     assert mission.commanded.current is first and mission.commanded.pending is nxt  # untouched
     assert [snap["setpoint"]["north_m"], snap["setpoint"]["east_m"]] == pytest.approx(
         list(nxt.sample(mission.now()).position_ne_m), abs=1e-3)  # but it shows what is streamed
+    assert snap["plan"][0] == pytest.approx([5.0, 0.0], abs=0.01)  # and the plan it streams, whole
+    assert snap["plan"][-1] == pytest.approx([5.0, 10.0], abs=0.01)
     assert mission.counters.setpoints_sent == 0
 
 

@@ -116,6 +116,8 @@ class Snapshotter:
         self._density_n = -1
         self._frames: list[tuple[float, int]] = []  # (mission time, endpoint frames) for frames/s
         self._beacon_of: tuple[Estimate, dict[str, Any]] | None = None  # the estimator's last, converted
+        self._plan_of: tuple[Trajectory, list[list[float]]] | None = None  # the active plan, sampled
+        self._solves_of: tuple[int, dict[str, Any]] | None = None  # (solves seen, their figures)
         self.taken = 0
         self._area = self._area_dict()
 
@@ -165,14 +167,21 @@ class Snapshotter:
         setpoint = {"north_m": _finite(p[0], 3), "east_m": _finite(p[1], 3), "down_m": _finite(s.down_m, 3),
                     "vn_m_s": _finite(s.velocity_ne_m_s[0], 3), "ve_m_s": _finite(s.velocity_ne_m_s[1], 3),
                     "streaming": bool(self.m._streaming)}
+        return setpoint, self._plan(traj)
+
+    def _plan(self, traj: Trajectory) -> list[list[float]]:
+        """The whole active trajectory, start to end, as a polyline: sampled once per plan (a
+        new one comes with each replan), so that it changes on the page only when the plan does."""
+        if self._plan_of is not None and self._plan_of[0] is traj:
+            return self._plan_of[1]
         plan: list[list[float]] = []
-        t0 = max(t, traj.t0_s)
-        if traj.tf_s > t0:
-            ts = np.linspace(t0, traj.tf_s, PLAN_SAMPLES)
+        if traj.tf_s > traj.t0_s:
+            ts = np.linspace(traj.t0_s, traj.tf_s, PLAN_SAMPLES)
             pts = bernstein.evaluate(traj.control_points, ts, traj.t0_s, traj.tf_s)
             if np.all(np.isfinite(pts)):
                 plan = np.round(pts, 2).tolist()
-        return setpoint, plan
+        self._plan_of = (traj, plan)
+        return plan
 
     def _beacon(self, beacon_id: int, est: Estimate) -> dict[str, Any]:
         """The estimate, its ellipse and lat/lon; converted once per estimate (a new one comes
@@ -238,12 +247,14 @@ class Snapshotter:
 
     def _replans(self) -> dict[str, Any]:
         c = self.m.counters
-        solves = list(self.m.replanner.solve_times_s)
+        times = self.m.replanner.solve_times_s
+        if self._solves_of is None or self._solves_of[0] != len(times):  # figures once per solve
+            solves = list(times)
+            recent = [round(s * 1e3, 1) for s in solves[-SOLVE_HISTORY:]]
+            self._solves_of = (len(solves), {"solve_ms": _stats_ms(solves), "recent_ms": recent})
         return {"count": c.replans, "failures": c.planner_failures, "late": c.late_solves,
                 "consecutive_failures": self.m.replanner.consecutive_failures,
-                "solve_ms": _stats_ms(solves),
-                "recent_ms": [round(s * 1e3, 1) for s in solves[-SOLVE_HISTORY:]],
-                "late_solve_ms": self.m.cfg.mission.late_solve_s * 1e3}
+                **self._solves_of[1], "late_solve_ms": self.m.cfg.mission.late_solve_s * 1e3}
 
     # ------------------------------------------------------------------ the snapshot
 

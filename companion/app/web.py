@@ -64,6 +64,7 @@ class _Client:
         self.peer = peer
         self.queue: asyncio.Queue[str] = asyncio.Queue(maxsize=1)
         self.sent = 0
+        self.bytes_sent = 0
         self.dropped = 0
 
     def offer(self, text: str) -> bool:
@@ -94,6 +95,7 @@ class _Client:
             except (ConnectionError, RuntimeError):  # the page went away mid-send
                 return
             self.sent += 1
+            self.bytes_sent += len(text)
 
 
 class WebServer:
@@ -116,6 +118,7 @@ class WebServer:
         self.refused = 0
         self.dropped = 0  # by the pages that closed (the open ones count their own)
         self.sent = 0  # likewise
+        self.bytes_sent = 0  # likewise
         self.snapshot_ms: list[float] = []  # time to take and serialize each snapshot
 
     # ------------------------------------------------------------------ where
@@ -140,7 +143,9 @@ class WebServer:
         ms = sorted(self.snapshot_ms)
         return {"clients": len(self._clients), "peak_clients": self.peak_clients, "refused": self.refused,
                 "dropped": self.dropped + sum(c.dropped for c in self._clients),
-                "sent": self.sent + sum(c.sent for c in self._clients), "snapshots": len(ms),
+                "sent": self.sent + sum(c.sent for c in self._clients),
+                "bytes_sent": self.bytes_sent + sum(c.bytes_sent for c in self._clients),
+                "snapshots": len(ms),
                 "snapshot_ms_median": ms[len(ms) // 2] if ms else None,
                 "snapshot_ms_max": ms[-1] if ms else None}
 
@@ -202,8 +207,9 @@ class WebServer:
         t0 = time.perf_counter()
         snap = self.snapshots.take()
         snap["final"] = self.final
-        snap["server"] = self.stats()
-        snap["server"]["rate_hz"] = self.cfg.rate_hz
+        snap["server"] = {"clients": len(self._clients), "rate_hz": self.cfg.rate_hz,
+                          "dropped": self.dropped + sum(c.dropped for c in self._clients),
+                          "sent": self.sent + sum(c.sent for c in self._clients)}
         text = json.dumps(snap, allow_nan=False, separators=(",", ":"))
         self.snapshot_ms.append((time.perf_counter() - t0) * 1e3)
         if len(self.snapshot_ms) > 10000:  # a long flight: keep the recent ones
@@ -280,6 +286,7 @@ class WebServer:
             self._clients.discard(client)
             self.dropped += client.dropped
             self.sent += client.sent
+            self.bytes_sent += client.bytes_sent
             pump.cancel()
         return ws
 
