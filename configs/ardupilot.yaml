@@ -59,5 +59,5 @@ web:                          # the operator's page (README "The operator's page
   bind: 127.0.0.1             # the companion board only (ssh -L 8080:127.0.0.1:8080 to reach it);
                               # 0.0.0.0 serves every interface, the ground station's network too
   port: 8080
-  rate_hz: 4.0                # snapshots pushed per second (the density about once a second)
+  rate_hz: 2.0                # snapshots pushed per second (each costs every open page a redraw)
   max_clients: 8              # pages open at once; more are refused

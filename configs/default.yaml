@@ -62,5 +62,5 @@ web:                        # the operator's page (README "The operator's page")
   enabled: false            # `companion demo` turns it on (and prints its URL); `run` serves it only if true
   bind: 127.0.0.1           # this machine only; 0.0.0.0 serves every interface
   port: 8080                # 0: any free port; the demo takes a free one if 8080 is in use
-  rate_hz: 4.0              # snapshots pushed per second (the density about once a second)
+  rate_hz: 2.0              # snapshots pushed per second (each costs every open page a redraw)
   max_clients: 8            # pages open at once; more are refused

@@ -289,7 +289,7 @@ class WebConfig:
     enabled: bool = False
     bind: str = "127.0.0.1"
     port: int = num(8080, ge=0, le=65535, doc="TCP port; 0: any free port (the URL is printed)")
-    rate_hz: float = num(4.0, ge=0.5, le=10.0, doc="snapshots pushed to the page per second")
+    rate_hz: float = num(2.0, ge=0.5, le=10.0, doc="snapshots pushed to the page per second")
     max_clients: int = num(8, ge=1, le=64, doc="pages open at once; more are refused (503)")
 
     def _check(self) -> list[tuple[str, str]]:
