@@ -411,7 +411,6 @@ def cmd_bench_stream(args: argparse.Namespace, cfg: Config) -> int:
           f"over {result['setpoints']} setpoints and {result['replans']} replans")
     print(f"heartbeat gap: median {result['heartbeat_gap_median_s']:.3f} s, "
           f"max {result['heartbeat_gap_max_s']:.3f} s")
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    if args.json:  # its directory checked before the mission (companion.cli.paths.output_file)
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     return 0

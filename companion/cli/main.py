@@ -14,9 +14,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from companion.cli.paths import input_file, output_dir, output_file
 from companion.config import Config, config_from_dict, replace_path
 from companion.config.loader import load_config
-from companion.errors import CompanionError, ConfigError
+from companion.errors import CompanionError, ConfigError, InputError
 
 log = logging.getLogger("companion")
 
@@ -42,7 +43,7 @@ def _load(path: str | None) -> Config:
 
 
 def _write_json(path: str, data: Any) -> None:
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    """Write ``data`` to ``path``, whose directory :func:`output_file` checked before the work."""
     Path(path).write_text(json.dumps(data, indent=2, default=float) + "\n", encoding="utf-8")
 
 
@@ -50,6 +51,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from companion.study.sim import simulate
 
     cfg = _load(args.config)
+    if args.json:
+        output_file(args.json)
     if args.sigma is not None:
         cfg = replace_path(cfg, "measurement.sigma_m", args.sigma)
     if args.no_fim:
@@ -79,7 +82,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    if args.json:
+        output_file(args.json)
     if args.what == "stream":
+        output_dir(args.out)
         from companion.cli.flight import cmd_bench_stream
 
         return cmd_bench_stream(args, _load(args.config))
@@ -110,6 +116,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_paper(args: argparse.Namespace) -> int:
     from companion.study.paper import run_command
 
+    if args.out:
+        output_dir(args.out)
     return run_command(config=args.config, runs=args.runs, seed=args.seed, workers=args.workers,
                        faithful=args.faithful, out=args.out, scheduler=args.scheduler, dry_run=args.dry_run,
                        fresh=args.fresh)
@@ -118,6 +126,8 @@ def cmd_paper(args: argparse.Namespace) -> int:
 def cmd_study(args: argparse.Namespace) -> int:
     from companion.study.command import study_command
 
+    if args.out:
+        output_dir(args.out)
     return study_command(spec=args.spec, runs=args.runs, seed=args.seed, out=args.out, workers=args.workers,
                          scheduler=args.scheduler, dry_run=args.dry_run, config=args.config, fresh=args.fresh)
 
@@ -163,8 +173,12 @@ def _add_study_parser(sub: Any) -> None:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from companion.study.replay import EstimatePoint, replay_tlog
+    from companion.study.replay import EstimatePoint, check_tlog, replay_tlog
 
+    log_path = input_file(args.log, "tlog")
+    check_tlog(log_path)
+    if args.json:
+        output_file(args.json)
     cfg = _load(args.config)
     next_line = [0.0]
 
@@ -174,7 +188,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                   f"1-sigma {e.sigma_m:7.3f} m  n {e.n_measurements}")
             next_line[0] = e.time_s + args.every
 
-    res = replay_tlog(args.log, cfg, plan=args.plan, progress=progress)
+    res = replay_tlog(log_path, cfg, plan=args.plan, progress=progress)
     m = res.measurements
     print(f"log           : {res.path}, {res.duration_s:.1f} s, {res.records} records")
     print(f"frames        : {res.frames} good, {res.bad_frames} bad, {res.unknown_frames} unknown, "
@@ -216,12 +230,15 @@ def _add_replay_parser(sub: Any) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     from companion.cli.flight import cmd_run as run
 
+    if args.log_dir:
+        output_dir(args.log_dir, "--log-dir")
     return run(args, _load(args.config))
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from companion.cli.flight import cmd_demo as demo
 
+    output_dir(args.out)
     return demo(args, _load(args.config))
 
 
@@ -307,6 +324,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args))
     except ConfigError as exc:
         print(f"companion: config error: {exc}", file=sys.stderr)
+        return 2
+    except InputError as exc:  # a file, a path or a value from the command line that cannot be used
+        print(f"companion: {exc}", file=sys.stderr)
         return 2
     except CompanionError as exc:
         print(f"companion: {exc}", file=sys.stderr)

@@ -47,7 +47,7 @@ from typing import Any, Literal
 import numpy as np
 
 from companion.config import Config
-from companion.errors import VehicleError
+from companion.errors import InputError, VehicleError
 from companion.estimation import Estimate
 from companion.maths.trajectory import Trajectory
 from companion.mavlink.autopilot import flavour_of
@@ -67,6 +67,7 @@ __all__ = [
     "ReadStats",
     "ReplayResult",
     "beacon_spec",
+    "check_tlog",
     "link_target",
     "replay_tlog",
     "tlog_records",
@@ -109,6 +110,29 @@ def _record_ok(data: bytes, pos: int, prev_us: int | None) -> int | None:
     if n - end < 11 or _head(data, end, int.from_bytes(data[pos : pos + 8], "big")) is not None:
         return end
     return None
+
+
+_SNIFF_BYTES = 65536
+
+
+def check_tlog(path: str | os.PathLike[str]) -> None:
+    """InputError unless the file at ``path`` has a whole tlog record (an 8-byte stamp, a MAVLink
+    frame, then the start of the next record or the end) within its first 64 KiB: for a command
+    line to say that a text file, an empty file or another kind of log is not a tlog, where
+    :func:`replay_tlog` would read it as one long damaged record."""
+    with open(path, "rb") as f:
+        head = f.read(_SNIFF_BYTES + 300)
+    name = os.fspath(path)
+    if not head:
+        raise InputError(f"{name}: empty file, not a tlog")
+    for stx in (_STX_V2, _STX_V1):
+        at = head.find(bytes([stx]), 8)
+        while 0 <= at - 8 < _SNIFF_BYTES:
+            if _record_ok(head, at - 8, None) is not None:
+                return
+            at = head.find(bytes([stx]), at + 1)
+    raise InputError(f"{name}: not a tlog (no MAVLink record in its first "
+                     f"{min(len(head), _SNIFF_BYTES)} bytes)")
 
 
 @dataclass(slots=True)
