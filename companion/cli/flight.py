@@ -17,6 +17,8 @@ import asyncio
 import dataclasses
 import json
 import logging
+import math
+import shutil
 import signal
 import socket
 import subprocess
@@ -32,6 +34,7 @@ import yaml
 from companion.app.exports import write_exports
 from companion.app.mission import Mission, MissionResult, Status
 from companion.app.report import build_report, plot_mission, write_report
+from companion.cli.area import outside_area, warn_target_outside
 from companion.config import Config, replace_path
 from companion.errors import CompanionError, ConfigError
 from companion.planning import Planner
@@ -70,14 +73,38 @@ def mission_dir(base: Path) -> Path:
     return d
 
 
-class StatusLine:
-    """A one-line live status on stderr (rewritten in place on a terminal, one line a second otherwise)."""
+NO_HEARTBEAT_EVERY_S = 10.0
+"""While no autopilot answers, how often the status says so (with the URL and what to check)."""
 
-    def __init__(self) -> None:
-        self.tty = sys.stderr.isatty()
-        self._last = 0.0
+
+class StatusLine:
+    """A one-line live status on stderr: on a terminal rewritten in place, cut to the terminal's
+    width, with log records printed on lines of their own above it (:meth:`install`); otherwise
+    one line every 2 s. While the link waits for the autopilot's first HEARTBEAT it says so every
+    ``NO_HEARTBEAT_EVERY_S``, naming ``url`` and what to check."""
+
+    def __init__(self, url: str | None = None, *, stream: Any = None, tty: bool | None = None) -> None:
+        self.stream = sys.stderr if stream is None else stream
+        self.tty = self.stream.isatty() if tty is None else tty
+        self.url = url
+        self._last = -math.inf
+        self._last_waiting = 0.0
+        self.current = ""  # the status line on the terminal now ("" when none is shown)
+        self._handlers: list[tuple[logging.StreamHandler[Any], Any]] = []
+
+    def width(self) -> int:
+        return max(shutil.get_terminal_size((100, 24)).columns - 1, 20)
 
     def __call__(self, s: Status) -> None:
+        if s.state == "CONNECTING":
+            if s.elapsed_s - self._last_waiting >= NO_HEARTBEAT_EVERY_S:
+                self._last_waiting = s.elapsed_s
+                where = f" from {self.url}" if self.url else ""
+                self.say(f"no HEARTBEAT yet{where} after {s.elapsed_s:.0f} s: check that the autopilot "
+                         "is on, "
+                         "that it sends MAVLink to this address and port (link.url, --url; a serial port's "
+                         "baud rate), and that no other program holds the port")
+            return
         if not self.tty and s.elapsed_s - self._last < 2.0:
             return
         self._last = s.elapsed_s
@@ -88,16 +115,59 @@ class StatusLine:
         line = (f"{s.state:<13} t {s.elapsed_s:6.1f} s{search}  estimate {est}  1-sigma {sig}  "
                 f"distance {dist}  n {s.measurements}")
         if self.tty:
-            print("\r\x1b[2K" + line, end="", file=sys.stderr, flush=True)
+            w = self.width()
+            self.current = line if len(line) <= w else line[: w - 1] + "…"
+            self.stream.write("\r\x1b[2K" + self.current)
         else:
-            print(line, file=sys.stderr, flush=True)
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+    def say(self, text: str) -> None:
+        """A line of its own (above the status line on a terminal)."""
+        self.write_above(text + "\n")
+
+    def write_above(self, text: str) -> None:
+        if self.tty and self.current:
+            self.stream.write("\r\x1b[2K")
+        self.stream.write(text)
+        if self.tty and self.current and text.endswith("\n"):
+            self.stream.write(self.current)
+        self.stream.flush()
+
+    def install(self) -> None:
+        """Route the root logger's stderr handlers through :meth:`write_above`, so that a log
+        record never runs into the status line."""
+        for h in logging.getLogger().handlers:
+            if isinstance(h, logging.StreamHandler) and h.stream is self.stream:
+                self._handlers.append((h, h.stream))
+                h.setStream(_Above(self))
 
     def close(self) -> None:
-        if self.tty:
-            print(file=sys.stderr)
+        for h, stream in self._handlers:
+            h.setStream(stream)
+        self._handlers.clear()
+        if self.tty and self.current:
+            self.stream.write("\n")
+            self.stream.flush()
+        self.current = ""
 
 
-def summarize(report: dict[str, Any]) -> str:
+class _Above:
+    """A stream for a logging handler that writes above the status line."""
+
+    def __init__(self, line: StatusLine) -> None:
+        self.line = line
+
+    def write(self, text: str) -> int:
+        self.line.write_above(text)
+        return len(text)
+
+    def flush(self) -> None:
+        self.line.stream.flush()
+
+
+def summarize(report: dict[str, Any], cfg: Config | None = None) -> str:
+    """The run's result for people; with ``cfg``, an estimate outside the search area is said to be."""
     state = "LOCALIZED" if report["localized"] else "NOT localized"
     lines = [f"result        : {state} ({report['reason']})"]
     if report["time_to_localize_s"] is not None:
@@ -107,6 +177,9 @@ def summarize(report: dict[str, Any]) -> str:
         ll = "" if est["lat"] is None else f"  (lat {est['lat']:.7f}, lon {est['lon']:.7f})"
         lines.append(f"estimate      : N {est['north_m']:.2f} m, E {est['east_m']:.2f} m, "
                      f"1-sigma {est['sigma_m']:.2f} m{ll}")
+        why = None if cfg is None else outside_area(cfg, est["north_m"], est["east_m"])
+        if why is not None:
+            lines.append(f"warning       : the estimate is {why}")
     if report["estimate_error_m"] is not None:
         lines.append(f"error         : {report['estimate_error_m']:.2f} m from the true target")
     c = report["counters"]
@@ -229,7 +302,8 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
         cfg = replace_path(cfg, "mission.auto_takeoff", True)
     cfg = apply_overrides(cfg, args.set or [])
     out = mission_dir(Path(args.log_dir or cfg.mission.log_dir))
-    status = StatusLine()
+    status = StatusLine(cfg.link.url)
+    status.install()
     mission = Mission(cfg, log_dir=out, on_status=status)
     print(f"companion: config {args.config}, link {cfg.link.url}, logs in {out}", file=sys.stderr)
     try:
@@ -237,7 +311,7 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
     finally:
         status.close()
     report = _finish(res, cfg, out, None, mission)
-    print(summarize(report))
+    print(summarize(report, cfg))
     print(_outputs(out))
     return exit_code(report)
 
@@ -301,6 +375,31 @@ def _die_with_parent() -> Callable[[], None] | None:
     return set_pdeathsig
 
 
+MOCK_SAFETY_NOTE = "expected with the mock autopilot, which keeps the autopilot's defaults"
+
+
+class _MockSafetyNote(logging.Filter):
+    """Marks the mission's safety warnings (an autopilot parameter that a real vehicle should set
+    otherwise) as expected when the autopilot is the bundled mock."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.msg, str) and record.msg.startswith("safety: ") \
+                and MOCK_SAFETY_NOTE not in record.msg:
+            record.msg = f"{record.msg} ({MOCK_SAFETY_NOTE})"
+        return True
+
+
+@contextmanager
+def _mock_safety_note() -> Iterator[None]:
+    logger = logging.getLogger("companion.app.mission")
+    note = _MockSafetyNote()
+    logger.addFilter(note)
+    try:
+        yield
+    finally:
+        logger.removeFilter(note)
+
+
 def demo_config(cfg: Config, port: int, sigma: float) -> Config:
     cfg = replace_path(cfg, "link.url", f"udpin:127.0.0.1:{port}")
     cfg = replace_path(cfg, "mission.auto_takeoff", True)
@@ -326,7 +425,8 @@ def run_demo_mission(cfg: Config, *, flavour: str, target: tuple[float, float], 
     stats_path = out / "mock_stats.json"
     planner = None if planner_factory is None else planner_factory(cfg)
     mission = Mission(cfg, log_dir=mission_dir(out / "logs"), on_status=status, planner=planner)
-    with mock_process(flavour, port, target, seed, sigma, stats_path, mock_extra) as proc:
+    with mock_process(flavour, port, target, seed, sigma, stats_path, mock_extra) as proc, \
+            _mock_safety_note():
         res = run_mission(mission, on_web, web_any_port=True)
         if proc.poll() is not None and mission.stop_request is None:  # it failed on its own
             log_path = stats_path.with_name("mock_stderr.log")
@@ -341,8 +441,10 @@ def run_demo_mission(cfg: Config, *, flavour: str, target: tuple[float, float], 
 def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
     cfg = replace_path(cfg, "web.enabled", True)  # the demo shows its page; --set web.enabled=false: none
     cfg = apply_overrides(cfg, args.set or [])
+    warn_target_outside(cfg, args.target)
     out = Path(args.out)
     status = StatusLine()
+    status.install()
     print(f"demo: mock {args.flavour} autopilot and beacon on loopback, target at "
           f"({args.target[0]:g}, {args.target[1]:g}) m; output in {out}", file=sys.stderr)
     try:
@@ -351,7 +453,7 @@ def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
                                          on_web=print_page_url("demo"))
     finally:
         status.close()
-    print(summarize(report))
+    print(summarize(report, cfg))
     if stats is not None:
         gap = stats["setpoint_gap"]
         print(f"at the mock   : {stats['setpoints_received']} setpoints, {stats['setpoints_non_finite']} "
@@ -396,6 +498,7 @@ def cmd_bench_stream(args: argparse.Namespace, cfg: Config) -> int:
     print("bench stream: a PX4-flavour mock mission with replanning; gaps measured at the mock",
           file=sys.stderr)
     status = StatusLine()
+    status.install()
     try:
         result = bench_stream(cfg, seed=args.seed, out=out, status=status)
     finally:

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from companion.cli.area import outside_area, warn_target_outside
 from companion.cli.paths import input_file, output_dir, output_file
 from companion.config import Config, config_from_dict, replace_path
 from companion.config.loader import load_config
@@ -59,14 +60,18 @@ def cmd_sim(args: argparse.Namespace) -> int:
         cfg = replace_path(cfg, "planner.fim", False)
     if args.faithful:
         cfg = replace_path(cfg, "planner.faithful", True)
+    warn_target_outside(cfg, args.target)
     res = simulate(cfg, args.target, args.seed)
     s = res.summary()
     est = s["estimate"]
-    print(f"target        : ({args.target[0]:.2f}, {args.target[1]:.2f}) m")
+    print(f"target        : ({args.target[0]:.2f}, {args.target[1]:.2f}) m"
+          + ("" if outside_area(cfg, *args.target) is None else ", outside the search area"))
     if est is not None:
         assert isinstance(est, dict)
         print(f"estimate      : ({est['north_m']:.2f}, {est['east_m']:.2f}) m, "
-              f"1-sigma {est['sigma_m']:.3f} m")
+              f"1-sigma {est['sigma_m']:.3f} m"
+              + ("" if outside_area(cfg, est["north_m"], est["east_m"]) is None
+                 else ", outside the search area"))
     state = "LOCALIZED" if res.localized else "NOT localized (t_max reached)"
     print(f"result        : {state}")
     print(f"t_f           : {res.time_s:.1f} s")
