@@ -118,3 +118,17 @@ def test_an_estimate_outside_the_area_is_said_in_the_summary() -> None:
     assert "warning       : the estimate is outside the search area" in flight.summarize(report, cfg)
     report["estimate"]["north_m"] = 0.0  # type: ignore[index]
     assert "warning" not in flight.summarize(report, cfg)
+
+
+def test_a_printed_command_runs_as_printed(monkeypatch: pytest.MonkeyPatch) -> None:
+    import shlex
+    import subprocess
+
+    from companion.study.command import as_printed, companion_command
+
+    monkeypatch.setenv("PATH", "/usr/bin:/bin")  # the venv not active: no companion on PATH
+    cmd = as_printed("companion sim --help")
+    assert cmd.endswith(" sim --help") and cmd.split()[0] == companion_command() != "companion"
+    res = subprocess.run(shlex.split(cmd), capture_output=True, text=True, timeout=60, check=False)
+    assert res.returncode == 0 and "--target" in res.stdout
+    assert as_printed("python -m x") == "python -m x"

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -226,6 +227,20 @@ def test_table_prints_ours_beside_the_papers(outcomes: tuple[paper.PaperOutcome,
 # ------------------------------------------------------------------------------ the command
 
 
+def test_claims_are_said_to_hold_not_hold_or_tie() -> None:
+    row = {"localized": 5, "runs": 5, "mean_tf_s": 30.0, "median_eloc20_m": 0.1, "eloc20_over_5m": 0,
+           "mean_eloc20_m": 0.5}
+    results = {"A": {"fim": dict(row), "nofim": dict(row, mean_tf_s=35.0)},
+               "B": {"fim": dict(row, localized=4), "nofim": dict(row, mean_tf_s=35.0, eloc20_over_5m=1)}}
+    said = dict(paper.claim_verdicts(results))
+    by_start = {c.split(" (")[0]: v for c, v in said.items()}
+    assert by_start["A with FIM: every run localized"] == "holds"
+    assert by_start["B with FIM: every run localized"] == "does not hold"
+    assert by_start["A: with FIM beats without on e_loc(20 s) > 5 m outliers"] == "tie"  # 0 vs 0
+    assert by_start["B: with FIM beats without on e_loc(20 s) > 5 m outliers"] == "holds"
+    assert [ok for _c, ok in paper.check_claims(results)] == [v == "holds" for v in said.values()]
+
+
 def test_cli_rejects_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
     assert cli.main(["paper", "--runs", "0"]) == 2
     assert "--runs must be >= 1" in capsys.readouterr().err
@@ -241,7 +256,17 @@ def test_cli_end_to_end(base: Config, tmp_path: Path, capsys: pytest.CaptureFixt
     assert rc == 0
     text = capsys.readouterr().out
     assert "Table I, measured: 1 runs per row, seed 5" in text
-    assert "Must-show checks" in text
+    assert "The default planner against the paper's claims" in text
+    assert "issue #" not in text and "[FAIL]" not in text
+    verdicts = [ln.split()[0:2] for ln in text.splitlines() if ln.startswith("  ") and ": " in ln and (
+        " with FIM" in ln or "every run" in ln)]
+    assert verdicts and all(v[0] in ("holds", "tie") or v == ["does", "not"] for v in verdicts), verdicts
+    # the progress bar counted the table's runs and the figure pair; the summary counts the same
+    m = re.search(r"(\d+) runs \((\d+) for the table, (\d+) for the figures; (\d+) flown now, "
+                  r"0 already done\)", text)
+    assert m is not None, text
+    total, table, figures, flown = (int(g) for g in m.groups())
+    assert (table, figures) == (4, 2) and total == flown == table + figures
     info = json.loads((out / "run_info.json").read_text(encoding="utf-8"))
     assert info["seed"] == 5
     assert info["config_deviations_from_paper"] == ["termination.max_time_s = 10 (paper: 400)"]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -87,6 +88,32 @@ def fly_batch(prog: str, batch: Batch, where: Where, *, progress: bool, desc: st
         batch.close()
 
 
+def companion_command() -> str:
+    """How to start the ``companion`` command from here, as it will run when pasted: its name
+    when it is on PATH, else this interpreter's console script (``.venv/bin/companion``), else
+    ``python -m companion``."""
+    found = shutil.which("companion")
+    if found is not None and Path(found).resolve() == (Path(sys.executable).parent / "companion").resolve():
+        return "companion"
+    script = Path(sys.executable).parent / "companion"
+    if script.exists():
+        return _shown(script)
+    return f"{_shown(Path(sys.executable))} -m companion"
+
+
+def _shown(p: Path) -> str:
+    try:
+        return str(p.relative_to(Path.cwd()))
+    except ValueError:
+        return str(p)
+
+
+def as_printed(command: str) -> str:
+    """A ``companion ...`` command line with the command as :func:`companion_command` starts it."""
+    head, sep, rest = command.partition(" ")
+    return f"{companion_command()}{sep}{rest}" if head == "companion" else command
+
+
 def failures_text(outcome: StudyOutcome) -> list[str]:
     if not outcome.failures:
         return []
@@ -96,7 +123,7 @@ def failures_text(outcome: StudyOutcome) -> list[str]:
         r = e.record
         lines.append(f"  {r.scenario}/{r.variant}/{r.index}: {r.error}")
         if e.command:
-            lines.append(f"    {e.command}")
+            lines.append(f"    {as_printed(e.command)}")
     if len(outcome.failures) > MAX_FAILURES_SHOWN:
         lines.append(f"  ... and {len(outcome.failures) - MAX_FAILURES_SHOWN} more in run_info.json")
     return lines

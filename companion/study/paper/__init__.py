@@ -48,6 +48,7 @@ from companion.study.paper.summary import (
     RESULT_KEYS,
     PaperRow,
     check_claims,
+    claim_verdicts,
     format_table,
     summarize,
     summarize_all,
@@ -56,7 +57,8 @@ from companion.study.paper.summary import (
 __all__ = [
     "FIGURE_SCENARIO", "OUTLIER_M", "PAPER_CONFIG", "PAPER_SPEC", "PAPER_TABLE", "RESULT_KEYS", "SCENARIOS",
     "VARIANTS", "FigureRun", "PaperOutcome", "PaperRow", "RunRecord", "RunTiming", "bound_for",
-    "check_claims", "format_table", "git_commit", "longest_first", "lower_bound_s", "paper_batch",
+    "check_claims", "claim_verdicts", "format_table", "git_commit", "longest_first", "lower_bound_s",
+    "paper_batch",
     "paper_deviations", "paper_outcome", "paper_study", "reproduce_command", "run_command", "run_paper",
     "sigma_floor_m", "summarize", "summarize_all", "write_outputs",
 ]

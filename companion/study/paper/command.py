@@ -8,7 +8,14 @@ from collections.abc import Callable
 from pathlib import Path
 
 from companion.config.loader import load_config
-from companion.study.command import EXIT_INTERRUPTED, announce, batch_where, failures_text, fly_batch
+from companion.study.command import (
+    EXIT_INTERRUPTED,
+    announce,
+    as_printed,
+    batch_where,
+    failures_text,
+    fly_batch,
+)
 from companion.study.engine import already_done
 from companion.study.journal import JournalMismatch
 from companion.study.outputs import git_commit
@@ -16,7 +23,7 @@ from companion.study.paper.design import PAPER_CONFIG, paper_deviations, paper_s
 from companion.study.paper.outputs import write_outputs
 from companion.study.paper.records import RunRecord
 from companion.study.paper.runner import paper_batch, paper_outcome
-from companion.study.paper.summary import check_claims, format_table
+from companion.study.paper.summary import claim_verdicts, format_table
 
 log = logging.getLogger(__name__)
 
@@ -72,9 +79,10 @@ def run_command(*, config: str | None, runs: int, seed: int, workers: int | None
         echo(line)
     if not faithful:
         echo("")
-        echo("Must-show checks (issue #3):")
-        for claim, ok in check_claims(outcome.results):
-            echo(f"  [{'ok' if ok else 'FAIL'}] {claim}")
+        echo("The default planner against the paper's claims (thresholds for this planner; "
+             "--faithful is not held to them):")
+        for claim, verdict in claim_verdicts(outcome.results):
+            echo(f"  {verdict:<13}  {claim}")
     failed = [r for r in outcome.records if not r.localized]
     if failed:
         echo("")
@@ -83,11 +91,13 @@ def run_command(*, config: str | None, runs: int, seed: int, workers: int | None
         for r in failed:
             if (r.scenario, r.variant) not in seen:
                 seen.add((r.scenario, r.variant))
-                cmd = (res.commands.get((r.scenario, r.variant, r.index))
-                       or reproduce_command(r, shown_cfg, faithful=faithful))
+                cmd = as_printed(res.commands.get((r.scenario, r.variant, r.index))
+                                 or reproduce_command(r, shown_cfg, faithful=faithful))
                 echo(f"  {r.scenario}/{r.variant}/{r.index}: {cmd}")
     paths = write_outputs(outcome, out_dir, config_path=cfg_path)
     echo("")
-    echo(f"{res.study.missions} runs ({res.flown} flown now, {res.reused} already done) in "
-         f"{outcome.wall_s:.1f} s on {res.where.describe()}; wrote " + ", ".join(str(p) for p in paths))
+    # the runs as the progress bar counted them: the table's and the figure pair's
+    echo(f"{res.study.missions} runs ({len(res.records)} for the table, {len(res.figure_records)} for the "
+         f"figures; {res.flown} flown now, {res.reused} already done) in {outcome.wall_s:.1f} s on "
+         f"{res.where.describe()}; wrote " + ", ".join(str(p) for p in paths))
     return 0

@@ -37,12 +37,24 @@ def check_claims(results: dict[str, dict[str, dict[str, Any]]]) -> list[tuple[st
     The thresholds are the default planner's; ``--faithful`` (the paper's cost as written) is
     not held to them.
     """
+    return [(claim, ok) for claim, ok, _tie in _claims(results)]
+
+
+def claim_verdicts(results: dict[str, dict[str, dict[str, Any]]]) -> list[tuple[str, str]]:
+    """:func:`check_claims` for people: each claim with "holds", "does not hold", or "tie" for a
+    comparison ("with FIM beats without") whose two sides are equal."""
+    return [(claim, "tie" if tie else "holds" if ok else "does not hold")
+            for claim, ok, tie in _claims(results)]
+
+
+def _claims(results: dict[str, dict[str, dict[str, Any]]]) -> list[tuple[str, bool, bool]]:
+    """(claim, holds, is a comparison whose two sides are equal)."""
     a, b = results["A"], results["B"]
 
     def le(x: Any, limit: float) -> bool:
         return x is not None and float(x) <= limit
 
-    return [
+    plain = [
         (f"A with FIM: every run localized ({a['fim']['localized']}/{a['fim']['runs']})",
          a["fim"]["localized"] == a["fim"]["runs"]),
         (f"A with FIM: mean t_f <= 40 s ({a['fim']['mean_tf_s']:.1f} s)", le(a["fim"]["mean_tf_s"], 40.0)),
@@ -55,13 +67,16 @@ def check_claims(results: dict[str, dict[str, dict[str, Any]]]) -> list[tuple[st
         (f"B with FIM: mean t_f <= 50 s ({b['fim']['mean_tf_s']:.1f} s)", le(b["fim"]["mean_tf_s"], 50.0)),
         (f"B with FIM: mean e_loc(20 s) <= 2 m ({fmt(b['fim']['mean_eloc20_m'], 2)} m)",
          le(b["fim"]["mean_eloc20_m"], 2.0)),
+    ]
+    compared = [
         *[(f"{s}: with FIM beats without on mean t_f ({results[s]['fim']['mean_tf_s']:.1f} s vs "
            f"{results[s]['nofim']['mean_tf_s']:.1f} s)",
-           results[s]["fim"]["mean_tf_s"] < results[s]["nofim"]["mean_tf_s"]) for s in SCENARIOS],
+           results[s]["fim"]["mean_tf_s"], results[s]["nofim"]["mean_tf_s"]) for s in SCENARIOS],
         *[(f"{s}: with FIM beats without on e_loc(20 s) > 5 m outliers "
            f"({results[s]['fim']['eloc20_over_5m']} vs {results[s]['nofim']['eloc20_over_5m']})",
-           results[s]["fim"]["eloc20_over_5m"] < results[s]["nofim"]["eloc20_over_5m"]) for s in SCENARIOS],
+           results[s]["fim"]["eloc20_over_5m"], results[s]["nofim"]["eloc20_over_5m"]) for s in SCENARIOS],
     ]
+    return [(c, ok, False) for c, ok in plain] + [(c, x < y, x == y) for c, x, y in compared]
 
 
 def format_table(outcome: PaperOutcome) -> str:
@@ -101,5 +116,5 @@ def format_table(outcome: PaperOutcome) -> str:
     return "\n".join(text)
 
 
-__all__ = ["OUTLIER_M", "PAPER_TABLE", "RESULT_KEYS", "PaperRow", "check_claims", "format_table", "summarize",
-           "summarize_all"]
+__all__ = ["OUTLIER_M", "PAPER_TABLE", "RESULT_KEYS", "PaperRow", "check_claims", "claim_verdicts",
+           "format_table", "summarize", "summarize_all"]
