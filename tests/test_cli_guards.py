@@ -50,13 +50,58 @@ def test_no_autopilot_says_what_the_link_saw(tmp_path: Path) -> None:
     assert "nothing received" in res.reason
 
 
-def test_a_mission_without_estimates_plots_without_warnings(tmp_path: Path) -> None:
+def test_a_mission_that_flew_nothing_writes_no_empty_plot(tmp_path: Path) -> None:
     cfg = load_config(Path("configs/px4.yaml"))
     cfg = replace_path(cfg, "link.url", "tcp:127.0.0.1:1")
     cfg = replace_path(cfg, "link.connect_timeout_s", 0.5)
     res = asyncio.run(Mission(cfg, log_dir=tmp_path / "m").run())
-    assert res.estimates == []
+    assert res.estimates == [] and res.path == []
+    assert plot_mission(res, cfg, tmp_path / "mission.png") is False
+    assert not (tmp_path / "mission.png").exists()
+
+
+def test_a_path_without_estimates_plots_without_warnings(tmp_path: Path) -> None:
+    cfg = load_config(Path("configs/px4.yaml"))
+    cfg = replace_path(cfg, "link.url", "tcp:127.0.0.1:1")
+    cfg = replace_path(cfg, "link.connect_timeout_s", 0.5)
+    res = asyncio.run(Mission(cfg, log_dir=tmp_path / "m").run())
+    res.path = [(1.0, 0.0, 0.0), (2.0, 1.0, 1.0)]
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)  # matplotlib's "No artists with labels"
-        plot_mission(res, cfg, tmp_path / "mission.png")
+        assert plot_mission(res, cfg, tmp_path / "mission.png") is True
     assert (tmp_path / "mission.png").stat().st_size > 0
+
+
+def test_the_plot_and_the_report_use_mission_time_and_draw_the_stopping_bounds(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import matplotlib.pyplot as plt
+
+    from companion.app.report import build_report
+    from companion.app.supervisor import Event, State, Transition
+
+    cfg = load_config(Path("configs/px4.yaml"))
+    cfg = replace_path(cfg, "link.url", "tcp:127.0.0.1:1")
+    cfg = replace_path(cfg, "link.connect_timeout_s", 0.5)
+    res = asyncio.run(Mission(cfg, log_dir=tmp_path / "m").run())
+    res.path = [(4.0 + 0.5 * k, 0.1 * k, 0.2 * k) for k in range(40)]
+    res.estimates = [(8.0 + 0.5 * k, -20.0, 10.0, 2.0 / (k + 1)) for k in range(30)]
+    res.transitions = [Transition(6.0, State.ENGAGING, Event.ENGAGED, State.SEARCH, "")]
+    res.localized, res.time_to_localize_s = True, 15.5
+    figs: list[object] = []
+    monkeypatch.setattr(plt, "close", figs.append)
+    assert plot_mission(res, cfg, tmp_path / "mission.png")
+    (fig,) = figs
+    ax2 = fig.axes[1]  # type: ignore[attr-defined]
+    assert ax2.get_xlabel() == "mission time [s]"
+    lines = {ln.get_label(): ln for ln in ax2.get_lines()}
+    assert list(lines["estimate 1-sigma"].get_xdata()) == [t for t, *_ in res.estimates]  # not shifted
+    assert list(lines["search starts (t = 6.0 s)"].get_xdata()) == [6.0, 6.0]
+    assert list(lines["localized"].get_xdata()) == [21.5, 21.5]
+    bound = lines[f"1-sigma bound to stop ({cfg.termination.max_sigma_m:g} m)"]
+    assert list(bound.get_ydata()) == [cfg.termination.max_sigma_m] * 2
+    assert "at t = 21.5 s, 15.5 s into the search" in fig.axes[0].get_title()  # type: ignore[attr-defined]
+    report = build_report(res, cfg)
+    assert (report["search_start_s"], report["localized_at_s"], report["time_to_localize_s"]) == (
+        6.0, 21.5, 15.5)
+    monkeypatch.undo()
+    plt.close("all")

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from companion.app.mission import MissionResult
+from companion.app.supervisor import Event
 from companion.config import Config
 
 
@@ -35,9 +36,13 @@ def build_report(res: MissionResult, cfg: Config, *, truth_ne_m: tuple[float, fl
                     "n_measurements": est.n_measurements}
         if truth_ne_m is not None:
             error = math.hypot(est.north_m - truth_ne_m[0], est.east_m - truth_ne_m[1])
+    start = search_start_s(res)
     return {
         "localized": res.localized,
-        "time_to_localize_s": res.time_to_localize_s,
+        "time_to_localize_s": res.time_to_localize_s,  # from the search's start
+        "search_start_s": start,  # mission time, the status line's t
+        "localized_at_s": (None if res.time_to_localize_s is None or start is None
+                           else start + res.time_to_localize_s),  # mission time
         "estimate_error_m": error,
         "estimate": estimate,
         "truth": None if truth_ne_m is None else {"north_m": truth_ne_m[0], "east_m": truth_ne_m[1]},
@@ -71,9 +76,22 @@ def _jsonable(x: Any) -> Any:
     return str(x)
 
 
+def search_start_s(res: MissionResult) -> float | None:
+    """Mission time at which the search started (the supervisor's first ENGAGED), or None."""
+    for t in res.transitions:
+        if t.event is Event.ENGAGED:
+            return t.time_s
+    return None
+
+
 def plot_mission(res: MissionResult, cfg: Config, path: Path, *,
-                 truth_ne_m: tuple[float, float] | None = None) -> None:
-    """Path and estimates in the (east, north) plane, and estimate error / 1-sigma against time."""
+                 truth_ne_m: tuple[float, float] | None = None) -> bool:
+    """Path and estimates in the (east, north) plane, and estimate error and 1-sigma against
+    mission time (the status line's and report.json's clock), with the search's start, the
+    localization and the stopping thresholds (r_t, the 1-sigma bound) drawn. Nothing is written
+    (False) when the mission flew no path and made no estimate: an empty plot says nothing."""
+    if not res.path and not res.estimates:
+        return False
     import matplotlib
 
     matplotlib.use("Agg")
@@ -101,26 +119,37 @@ def plot_mission(res: MissionResult, cfg: Config, path: Path, *,
     ax1.set_aspect("equal", adjustable="datalim")
     ax1.grid(True, alpha=0.3)
     ax1.legend(loc="best", fontsize=8)
+    start = search_start_s(res)
     state = "localized" if res.localized else f"not localized ({res.reason})"
-    tt = f" in {res.time_to_localize_s:.1f} s" if res.time_to_localize_s is not None else ""
+    tt = ""
+    if res.time_to_localize_s is not None and start is not None:
+        tt = f" at t = {start + res.time_to_localize_s:.1f} s, {res.time_to_localize_s:.1f} s into the search"
     ax1.set_title(f"Mission: {state}{tt}", fontsize=10)
     if res.estimates:
         e = np.array(res.estimates)
-        t = e[:, 0] - e[0, 0]
+        t = e[:, 0]
         ax2.semilogy(t, np.maximum(e[:, 3], 1e-3), color="tab:orange", label="estimate 1-sigma")
         if truth_ne_m is not None:
             err = np.hypot(e[:, 1] - truth_ne_m[0], e[:, 2] - truth_ne_m[1])
             ax2.semilogy(t, np.maximum(err, 1e-3), color="tab:red", label="estimate error")
-        ax2.axhline(cfg.termination.radius_m, color="0.5", ls=":", label="r_t")
-    ax2.set_xlabel("time since first estimate [s]")
+        ax2.axhline(cfg.termination.max_sigma_m, color="tab:orange", ls="--", lw=1,
+                    label=f"1-sigma bound to stop ({cfg.termination.max_sigma_m:g} m)")
+        ax2.axhline(cfg.termination.radius_m, color="0.5", ls=":",
+                    label=f"r_t, distance to stop ({cfg.termination.radius_m:g} m)")
+    if start is not None:
+        ax2.axvline(start, color="tab:green", lw=1, label=f"search starts (t = {start:.1f} s)")
+        if res.time_to_localize_s is not None:
+            ax2.axvline(start + res.time_to_localize_s, color="tab:green", ls="--", lw=1, label="localized")
+    ax2.set_xlabel("mission time [s]")
     ax2.set_ylabel("metres")
     ax2.grid(True, which="both", alpha=0.3)
-    if res.estimates:
+    if res.estimates or start is not None:
         ax2.legend(loc="best", fontsize=8)
-    else:
+    if not res.estimates:
         ax2.text(0.5, 0.5, "no estimate", transform=ax2.transAxes, ha="center", va="center", color="0.4")
     ax2.set_title("Estimate error and uncertainty", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+    return True

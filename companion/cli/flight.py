@@ -111,7 +111,7 @@ class StatusLine:
         est = "-" if s.estimate_ne_m is None else f"({s.estimate_ne_m[0]:6.1f}, {s.estimate_ne_m[1]:6.1f}) m"
         sig = "-" if s.sigma_m is None else f"{s.sigma_m:6.2f} m"
         dist = "-" if s.distance_to_estimate_m is None else f"{s.distance_to_estimate_m:5.1f} m"
-        search = "" if s.search_s is None else f" search {s.search_s:5.1f} s"
+        search = "" if s.search_s is None else f" (search from {s.elapsed_s - s.search_s:.1f} s)"
         line = (f"{s.state:<13} t {s.elapsed_s:6.1f} s{search}  estimate {est}  1-sigma {sig}  "
                 f"distance {dist}  n {s.measurements}")
         if self.tty:
@@ -171,7 +171,12 @@ def summarize(report: dict[str, Any], cfg: Config | None = None) -> str:
     state = "LOCALIZED" if report["localized"] else "NOT localized"
     lines = [f"result        : {state} ({report['reason']})"]
     if report["time_to_localize_s"] is not None:
-        lines.append(f"time          : {report['time_to_localize_s']:.1f} s from the start of the search")
+        at = report.get("localized_at_s")
+        start = report.get("search_start_s")
+        clock = ("" if at is None or start is None
+                 else f" (mission time {at:.1f} s; the search started at {start:.1f} s)")
+        lines.append(f"time          : {report['time_to_localize_s']:.1f} s from the start of the "
+                     f"search{clock}")
     est = report["estimate"]
     if est is not None:
         ll = "" if est["lat"] is None else f"  (lat {est['lat']:.7f}, lon {est['lon']:.7f})"
@@ -273,14 +278,17 @@ def _finish(res: MissionResult, cfg: Config, out: Path, truth: tuple[float, floa
         lat_lon = mission.latlon(res.estimate.north_m, res.estimate.east_m)
     report = build_report(res, cfg, truth_ne_m=truth, lat_lon=lat_lon)
     write_report(report, out / "report.json")
-    plot_mission(res, cfg, out / "mission.png", truth_ne_m=truth)
+    if not plot_mission(res, cfg, out / "mission.png", truth_ne_m=truth):
+        (out / "mission.png").unlink(missing_ok=True)  # an earlier run's, in the same --out
     write_exports(res, cfg, out)  # mission.geojson, mission.kml (WGS-84, needs the origin)
     return report
 
 
 def _outputs(out: Path) -> str:
     geo = " and mission.geojson/.kml" if (out / "mission.geojson").exists() else ""
-    return f"report        : {out / 'report.json'}, plot {out / 'mission.png'}{geo}"
+    plot = (f"plot {out / 'mission.png'}" if (out / "mission.png").exists()
+            else "no plot (no path flown, no estimate)")
+    return f"report        : {out / 'report.json'}, {plot}{geo}"
 
 
 def print_page_url(prefix: str) -> OnWeb:
