@@ -1,7 +1,7 @@
 """A read-only snapshot of a running :class:`~companion.app.mission.Mission` as plain JSON-able data.
 
 What the operator's page (:mod:`companion.app.web`) draws: the search area and obstacles, the
-vehicle's path and position, the setpoint being streamed and the plan ahead, each beacon's
+vehicle's path and position, the setpoint being streamed and the plan it is sampled from, each beacon's
 estimate with its 1-σ ellipse, the target density, the supervisor's state, link health and the
 replans. Only dicts, lists, strings, bools, ints and finite floats (a non-finite value becomes
 ``None``), local NED metres with north first, seconds of mission time.
@@ -32,7 +32,7 @@ __all__ = ["Snapshotter", "sigma_ellipse_ne"]
 
 MAX_PATH_POINTS = 2000  # longer paths are thinned for the page (every k-th point, the last kept)
 MAX_TRAIL_POINTS = 600  # the estimates' trail likewise
-PLAN_SAMPLES = 40  # points of the plan ahead drawn as a polyline
+PLAN_SAMPLES = 40  # points of the plan being flown (start to end) drawn as a polyline
 DENSITY_SAMPLES = 64  # per axis; the page draws the product f_n(n) f_e(e) as an image
 ELLIPSE_POINTS = 64
 SOLVE_HISTORY = 30  # the last solve times shown as a sparkline
