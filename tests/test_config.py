@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -315,3 +316,19 @@ def test_bug_duplicate_yaml_key_is_rejected(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as info:
         load_config(f)
     assert "planner" in str(info.value)
+
+
+def test_altitude_bounds_default_to_the_search_altitude_and_are_checked() -> None:
+    from companion.config.schema import config_from_dict
+
+    assert config_from_dict({}).vehicle.altitude_bounds_m == (10.0, 10.0)
+    v = config_from_dict({"vehicle": {"search_altitude_m": 8.0, "min_altitude_m": 4.0,
+                                      "max_altitude_m": 15.0}}).vehicle
+    assert v.altitude_bounds_m == (4.0, 15.0)
+    for data, words in (({"min_altitude_m": 16.0, "max_altitude_m": 15.0},
+                         "vehicle.min_altitude_m: must be <="),
+                        ({"min_altitude_m": 0.0}, "vehicle.min_altitude_m: must be > 0"),
+                        ({"max_altitude_m": -1.0}, "vehicle.max_altitude_m: must be > 0"),
+                        ({"min_altitude_m": 12.0}, "vehicle.min_altitude_m: must be <= max_altitude_m (10)")):
+        with pytest.raises(ConfigError, match=re.escape(words)):
+            config_from_dict({"vehicle": data})

@@ -44,8 +44,25 @@ class VehicleConfig:
     max_speed_m_s: float = num(1.0, gt=0.0, le=30.0)
     max_accel_m_s2: float = num(1.0, gt=0.0, le=20.0)
     search_altitude_m: float = num(10.0, gt=0.0, le=500.0, doc="height above the target plane")
+    min_altitude_m: float | None = num(None, gt=0.0, le=500.0,
+                                       doc="lowest altitude the planner may choose (None: search_altitude)")
+    max_altitude_m: float | None = num(None, gt=0.0, le=500.0,
+                                       doc="highest altitude the planner may choose (None: search_altitude)")
     start_north_m: float = num(0.0, doc="start position of the simulated vehicle")
     start_east_m: float = num(0.0)
+
+    @property
+    def altitude_bounds_m(self) -> tuple[float, float]:
+        """(min, max) altitude; both search_altitude_m when neither bound is given (fixed altitude)."""
+        lo = self.search_altitude_m if self.min_altitude_m is None else self.min_altitude_m
+        hi = self.search_altitude_m if self.max_altitude_m is None else self.max_altitude_m
+        return lo, hi
+
+    def _check(self) -> list[tuple[str, str]]:
+        lo, hi = self.altitude_bounds_m
+        if lo > hi:
+            return [("min_altitude_m", f"must be <= max_altitude_m ({hi:g}), got {lo:g}")]
+        return []
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
