@@ -5,7 +5,9 @@ Sans-I/O like the autopilot: `step(now_s, vehicle_pos_ned_m)` queues frames that
 
 - NAMED_VALUE_FLOAT "BCN_RNG": slant range (m) from the vehicle to the target on the ground
   (down = 0), plus N(0, sigma^2) noise;
-- NAMED_VALUE_FLOAT "BCN_RSS": P0 - 10 n log10(d / d0) + N(0, sigma_dB^2), in dBm;
+- NAMED_VALUE_FLOAT "BCN_RSS": P0 - 10 n log10(d / d0) + S(x) + N(0, sigma_dB^2), in dBm, where
+  S is log-normal shadowing correlated over the vehicle's position (``shadowing_db`` > 0,
+  :mod:`sitl_mock.shadowing`; drawn from the beacon's generator before any noise);
 - DISTANCE_SENSOR with the configured id: the noisy slant range in cm (uint16, clipped).
 
 Dropout windows send nothing; with probability outlier_prob a sample is an outlier (range +U[min,
@@ -23,6 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl_mock.config import BeaconConfig, BeaconKind
 from sitl_mock.dynamics import Vec3
+from sitl_mock.shadowing import ShadowingField
 
 MIN_RANGE_M = 0.1
 DS_MIN_CM = 10
@@ -50,6 +53,9 @@ class Beacon:
         self.config = config
         self.target_ned_m: Vec3 = (target_ned_m[0], target_ned_m[1], 0.0)
         self._rng = rng
+        self.shadowing: ShadowingField | None = None
+        if config.kind is BeaconKind.RSS and config.shadowing_db > 0.0:
+            self.shadowing = ShadowingField(config.shadowing_db, config.shadowing_m, rng)
         self._mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=config.component_id)
         self._interval_s = 1.0 / config.rate_hz
         self._next_t = 0.0
@@ -91,6 +97,8 @@ class Beacon:
         t_ms = int(now_s * 1000.0) & 0xFFFFFFFF
         if cfg.kind is BeaconKind.RSS:
             value = rss_dbm(true_r, cfg.rss_p0_dbm, cfg.rss_n, cfg.rss_d0_m) + noise - jump
+            if self.shadowing is not None:
+                value += self.shadowing.value_db(vehicle_pos_ned_m)
             msg = self._mav.named_value_float_encode(t_ms, cfg.effective_name.encode(), value)
         elif cfg.kind is BeaconKind.RANGE:
             value = max(0.0, true_r + noise + jump)

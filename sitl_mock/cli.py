@@ -138,6 +138,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--beacon-heartbeat", action="store_true", help="beacon sends HEARTBEAT")
     p.add_argument("--rss-p0", type=float, default=-40.0, help="dBm at 1 m")
     p.add_argument("--rss-n", type=float, default=2.0, help="path-loss exponent")
+    p.add_argument("--shadowing-db", type=float, default=0.0,
+                   help="rss: 1-sigma of log-normal shadowing correlated over the position (dB, 0 = none)")
+    p.add_argument("--shadowing-m", type=float, default=5.0,
+                   help="rss: correlation distance of the shadowing (m; correlation 1/e at this lag)")
     p.add_argument("--distance-sensor-id", type=int, default=1)
     p.add_argument("--beacon-dropout", type=_window, action="append", default=[],
                    metavar="T0:T1")
@@ -204,7 +208,8 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
                               rss_n=args.rss_n, distance_sensor_id=args.distance_sensor_id,
                               send_heartbeat=args.beacon_heartbeat,
                               dropouts=tuple(args.beacon_dropout),
-                              outlier_prob=args.beacon_outliers)
+                              outlier_prob=args.beacon_outliers,
+                              shadowing_db=args.shadowing_db, shadowing_m=args.shadowing_m)
     wn, we, wd = _floats(args.wind, 3, "--wind")
     signing = None
     if args.signing_key_file is not None:

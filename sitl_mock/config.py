@@ -54,6 +54,8 @@ class BeaconConfig:
     outlier_prob: float = 0.0
     outlier_min: float = 10.0  # range: metres added; rss: dB removed
     outlier_max: float = 50.0
+    shadowing_db: float = 0.0  # rss: 1-sigma of the log-normal shadowing field (0 = none)
+    shadowing_m: float = 5.0  # rss: the field's correlation distance
 
     def __post_init__(self) -> None:
         if len(self.effective_name) > 10:
@@ -64,6 +66,10 @@ class BeaconConfig:
             raise ValueError("beacon sigma must be >= 0")
         if not 0.0 <= self.outlier_prob <= 1.0:
             raise ValueError("outlier_prob must be in [0, 1]")
+        if not self.shadowing_db >= 0.0:
+            raise ValueError("beacon shadowing_db must be >= 0")
+        if not self.shadowing_m > 0.0:
+            raise ValueError("beacon shadowing_m must be > 0")
 
     @property
     def effective_name(self) -> str:

@@ -113,3 +113,30 @@ def test_beacon_heartbeat_optional() -> None:
     h2 = Harness(MockConfig())
     h2.run(2.5)
     assert not [m for m in h2.take("HEARTBEAT") if m.get_srcComponent() == 158]
+
+
+def test_rss_shadowing_adds_a_field_of_the_position_to_the_same_model() -> None:
+    from sitl_mock.beacon import Beacon
+    from sitl_mock.shadowing import ShadowingField
+
+    def readings(shadowing_db: float) -> tuple[list[float], Beacon]:
+        cfg = BeaconConfig(kind=BeaconKind.RSS, sigma=0.0, rss_p0_dbm=-46.0, rss_n=2.4,
+                           shadowing_db=shadowing_db, shadowing_m=3.0)
+        b = Beacon(cfg, (14.0, -23.0), np.random.default_rng(5))
+        out = []
+        for k in range(40):
+            pos = (0.5 * k, -0.7 * k, -10.0)
+            b.step(0.5 * k, pos)
+            out.append(b.samples[-1].value)
+        return out, b
+
+    plain, b0 = readings(0.0)
+    shadowed, b1 = readings(4.0)
+    assert b0.shadowing is None and isinstance(b1.shadowing, ShadowingField)
+    model = [rss_dbm(s.true_range_m, -46.0, 2.4) for s in b0.samples]
+    assert plain == pytest.approx(model, abs=1e-9)  # the unshadowed model is unchanged
+    field = [b1.shadowing.value_db((0.5 * k, -0.7 * k, -10.0)) for k in range(40)]
+    assert np.array(shadowed) - np.array(plain) == pytest.approx(field, abs=1e-9)
+    assert np.std(field) > 0.5
+    with pytest.raises(ValueError, match="shadowing_m"):
+        BeaconConfig(kind=BeaconKind.RSS, shadowing_db=2.0, shadowing_m=0.0)
