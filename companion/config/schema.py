@@ -228,8 +228,9 @@ class SimConfig:
     """The closed-loop simulation (``companion sim``).
 
     The simulated RSS beacon is the configured model unless a ``truth_*`` value is given: the
-    beacon of the field whose P0, n or noise the configuration only has priors for. Ignored for
-    range input.
+    beacon of the field whose P0, n or noise the configuration only has priors for, and with
+    ``truth_shadowing_db`` > 0 log-normal shadowing correlated over ``truth_shadowing_m`` metres of
+    the vehicle's position (companion/study/shadowing.py). Ignored for range input.
     """
 
     dt_s: float = num(0.05, gt=0.0, le=1.0, doc="integration step of the closed-loop simulation")
@@ -237,6 +238,9 @@ class SimConfig:
     truth_p0_dbm: float | None = num(None, ge=-150.0, le=30.0, doc="simulated beacon's P0 (RSS)")
     truth_path_loss_exponent: float | None = num(None, gt=0.5, le=6.0, doc="simulated beacon's n (RSS)")
     truth_sigma_db: float | None = num(None, gt=0.0, le=20.0, doc="simulated beacon's noise (RSS)")
+    truth_shadowing_db: float = num(0.0, ge=0.0, le=20.0,
+                                    doc="simulated beacon's log-normal shadowing, 1-sigma (RSS; 0 = none)")
+    truth_shadowing_m: float = num(5.0, gt=0.0, le=1000.0, doc="correlation distance of the shadowing")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -3,7 +3,10 @@
 The vehicle follows each planned trajectory exactly (paper's assumption of a tracking
 autopilot). Beacon measurements arrive at ``measurement.rate_hz``, taken where the vehicle is,
 drawn from the configured model (RSS: or from ``sim.truth_*``, a beacon whose path loss the
-configuration only has priors for); the search itself (estimator, density history, plan
+configuration only has priors for, with log-normal shadowing correlated over the position if
+``sim.truth_shadowing_db`` > 0, drawn from its own generator ``default_rng([seed, 1])`` so that
+the noise is the same with and without it); the vehicle's altitude is the one its trajectory
+flies (``down_m``); the search itself (estimator, density history, plan
 request, termination test) is the :class:`companion.search.pipeline.SearchPipeline` the live
 mission uses. Every ``replan_period_s`` the planner solves from the state at that time. The
 mission ends when the vehicle is within ``termination.radius_m`` of its *own* estimate and the
@@ -27,6 +30,7 @@ from companion.maths.measurement import MeasurementModel, RssModel
 from companion.maths.trajectory import Trajectory, hover
 from companion.planning import Planner, PlanResult
 from companion.search.pipeline import SearchPipeline
+from companion.study.shadowing import Shadowing
 
 log = logging.getLogger(__name__)
 
@@ -106,6 +110,10 @@ def simulate(cfg: Config, target_ne_m: tuple[float, float], seed: int, *,
     search = SearchPipeline(cfg)
     model = search.model
     truth = _truth_model(cfg, model)
+    shadowing = None
+    if isinstance(truth, RssModel) and cfg.sim.truth_shadowing_db > 0.0:
+        shadowing = Shadowing(cfg.sim.truth_shadowing_db, cfg.sim.truth_shadowing_m,
+                              np.random.default_rng([seed, 1]))
     alt = cfg.vehicle.search_altitude_m
     target = np.asarray(target_ne_m, dtype=float)
     start = np.array([cfg.vehicle.start_north_m, cfg.vehicle.start_east_m])
@@ -129,13 +137,16 @@ def simulate(cfg: Config, target_ne_m: tuple[float, float], seed: int, *,
         t = k * dt_meas
         s = traj.sample(t)
         pos = s.position_ne_m
+        down = s.down_m
         # measurement at the current position
-        sensor = np.array([pos[0], pos[1], -alt])
+        sensor = np.array([pos[0], pos[1], down])
         z_true = truth.predict(sensor, target)
+        if shadowing is not None:
+            z_true = z_true + float(shadowing.at(sensor))
         noise = truth.sigma * rng.standard_normal()
         z = z_true + noise
         out = search.add_paired(Measurement(time_s=t, sensor_north_m=float(pos[0]),
-                                            sensor_east_m=float(pos[1]), sensor_down_m=-alt,
+                                            sensor_east_m=float(pos[1]), sensor_down_m=float(down),
                                             value=float(z), kind=model.kind))
         est = search.estimate
         if not out.accepted and est is not None:
@@ -148,7 +159,7 @@ def simulate(cfg: Config, target_ne_m: tuple[float, float], seed: int, *,
             localized = True
             break
         if t + 1e-9 >= next_replan and est is not None:
-            req = search.plan_request(t, pos, s.velocity_ne_m_s, alt, traj)
+            req = search.plan_request(t, pos, s.velocity_ne_m_s, -float(down), traj)
             last_density = search.last_density
             res: PlanResult = planner.plan(req)
             traj = res.trajectory
