@@ -47,6 +47,7 @@ def _write_json(path: str, data: Any) -> None:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
+    from companion.cli.flight import apply_overrides
     from companion.study.sim import simulate
 
     cfg = _load(args.config)
@@ -56,6 +57,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         cfg = replace_path(cfg, "planner.fim", False)
     if args.faithful:
         cfg = replace_path(cfg, "planner.faithful", True)
+    cfg = apply_overrides(cfg, args.set or [])
     res = simulate(cfg, args.target, args.seed)
     s = res.summary()
     est = s["estimate"]
@@ -264,6 +266,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=1)
     s.add_argument("--no-fim", action="store_true", help="drop the FIM term from the cost")
     s.add_argument("--faithful", action="store_true", help="the paper's cost as written")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override any config key (after the other options), e.g. sim.truth_p0_dbm=-46")
     s.add_argument("--json", help="write the result as JSON here")
     s.set_defaults(func=cmd_sim)
 

@@ -21,8 +21,9 @@ from companion.study.engine import Batch, BatchAborted, StudyOutcome, already_do
 from companion.study.journal import JOURNAL_NAME, JournalMismatch
 from companion.study.outputs import REPO, git_commit, write_study_outputs
 from companion.study.pool import ClusterUnavailable, Where, parse_where
+from companion.study.records import RunRecord
 from companion.study.spec import Study, load_study
-from companion.study.summary import format_rows, summarize_all
+from companion.study.summary import Results, format_rows, format_rss_rows, summarize_table
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +103,30 @@ def failures_text(outcome: StudyOutcome) -> list[str]:
     return lines
 
 
+def radius_of(study: Study) -> Callable[[RunRecord], float]:
+    """Each run's r_t (``termination.radius_m``), by its record: its row's, unless its scenario sets it."""
+    runs = {r.key: r for r in study.run_list()}
+
+    def radius(rec: RunRecord) -> float:
+        run = runs[(rec.scenario, rec.variant, rec.index)]
+        if any(k.startswith("termination") for k, _ in run.sets):
+            return study.run_config(run).termination.radius_m
+        return study.row(run.row).config.termination.radius_m
+
+    return radius
+
+
+def study_results(outcome: StudyOutcome) -> Results:
+    """``results.json`` of a batch: the statistics of the study's table."""
+    return summarize_table(outcome.study.table, outcome.records, radius_of(outcome.study))
+
+
+def format_results(study: Study, results: Results) -> str:
+    """The table printed at the end of a batch."""
+    fmt_rows = format_rss_rows if study.table == "rss" else format_rows
+    return fmt_rows(table_order(study), results)
+
+
 def study_command(*, spec: str, runs: int | None, seed: int | None, out: str | None, workers: int | None,
                   scheduler: str | None, dry_run: bool, config: str | None = None, fresh: bool = False,
                   progress: bool = True, echo: Callable[[str], None] = print) -> int:
@@ -128,10 +153,10 @@ def study_command(*, spec: str, runs: int | None, seed: int | None, out: str | N
     res = fly_batch(prog, batch, where, progress=progress)
     if isinstance(res, int):
         return res
-    results = summarize_all(res.records)
+    results = study_results(res)
     echo(f"{study.name}: {study.runs} runs per scenario and row, seed {study.seed}"
          + (f" ({study.description})" if study.description else ""))
-    echo(format_rows(table_order(study), results))
+    echo(format_results(study, results))
     for line in failures_text(res):
         echo(line)
     paths = write_study_outputs(res, results, out_dir)

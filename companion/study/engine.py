@@ -153,8 +153,18 @@ def sim_command(run: Run, cfg: Config, config_and_flags: tuple[str, str]) -> str
     if not path:
         return ""
     n, e = run.target_ne_m
+    sets = "".join(f" --set {k}={_yaml_value(v)}" for k, v in run.sets)
     return (f"companion sim --config {path} --target={n!r},{e!r} --sigma {cfg.measurement.sigma_m!r} "
-            f"--seed {run.sim_seed}{flags}")
+            f"--seed {run.sim_seed}{flags}{sets}")
+
+
+def _yaml_value(v: Any) -> str:
+    """A value as ``--set`` reads it (YAML): floats exactly, None as null."""
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return repr(v) if isinstance(v, float) else str(v)
 
 
 # ------------------------------------------------------------------------------ the batch

@@ -5,7 +5,8 @@ PDF (bottom row) of x and y at the last replan with the true target as a red ver
 As in the paper, x is north and y is east; with FIM is drawn in blue, without in cyan. The
 runs of any other study's rows are drawn the same way, one colour per row.
 
-Also :func:`plot_tf_by_row`, the t_f of every run of a study per row, a box per row.
+Also :func:`plot_tf_by_row`, the t_f of every run of a study per row, a box per row, and
+:func:`plot_tf_vs_bound`, t_f against each run's bound (the RSS study's information bound).
 
 matplotlib is imported inside the functions (Agg backend), so importing this module costs
 nothing and no math module ever pulls matplotlib in.
@@ -208,6 +209,39 @@ def plot_tf_by_row(records: Sequence[Any], rows: Sequence[str], scenarios: Seque
             ax.set_title(f"scenario {s}", fontsize=10)
             ax.set_ylabel("t_f [s]")
             ax.grid(True, axis="y", alpha=0.3)
+        fig.savefig(path, dpi=120)
+    finally:
+        plt.close(fig)
+    return path
+
+
+def plot_tf_vs_bound(records: Sequence[Any], rows: Sequence[str], scenarios: Sequence[str],
+                     path: Path) -> Path:
+    """t_f of every run against its bound, a panel per scenario, a colour per row; the diagonal
+    t_f = bound, and the runs not localized (at t_max) as crosses."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(scenarios), figsize=(4.6 * len(scenarios), 4.4), squeeze=False,
+                             constrained_layout=True)
+    try:
+        top = max([1.0] + [max(r.t_f_s, r.bound_s) for r in records if np.isfinite(r.bound_s)])
+        for ax, s in zip(axes[0], scenarios, strict=True):
+            for k, v in enumerate(rows):
+                rs = [r for r in records if r.scenario == s and r.variant == v]
+                color = _CYCLE[k % len(_CYCLE)]
+                ok = [r for r in rs if r.localized]
+                bad = [r for r in rs if not r.localized]
+                ax.scatter([r.bound_s for r in ok], [r.t_f_s for r in ok], s=14, color=color, label=v)
+                if bad:
+                    ax.scatter([r.bound_s for r in bad], [r.t_f_s for r in bad], s=24, marker="x",
+                               color=color, label=f"{v}: not localized")
+            ax.plot([0.0, top], [0.0, top], color="k", lw=0.8, ls="--", label="t_f = bound")
+            ax.set_xlim(0.0, 1.05 * top)
+            ax.set_ylim(0.0, 1.05 * top)
+            ax.set_xlabel("information bound [s]")
+            ax.set_ylabel("t_f [s]")
+            ax.set_title(f"scenario {s}", fontsize=10)
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize=7)
         fig.savefig(path, dpi=120)
     finally:
         plt.close(fig)

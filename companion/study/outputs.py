@@ -14,15 +14,16 @@ import json
 import math
 import subprocess
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from companion.study.engine import StudyOutcome
-from companion.study.figures import FIGURE_FILES, plot_tf_by_row, write_figures
-from companion.study.records import RunRecord, RunTiming
+from companion.study.figures import FIGURE_FILES, plot_tf_by_row, plot_tf_vs_bound, write_figures
+from companion.study.records import RunRecord, RunTiming, csv_columns, csv_row
+from companion.study.spec import SameAs
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -62,14 +63,15 @@ def write_results_json(results: dict[str, dict[str, dict[str, Any]]], path: Path
     return path
 
 
-def write_runs_csv(records: Iterable[RunRecord], path: Path) -> Path:
-    """One line per record; floats as ``repr`` (exact)."""
-    names = [f.name for f in fields(RunRecord)]
+def write_runs_csv(records: Iterable[RunRecord], path: Path, table: str = "default") -> Path:
+    """One line per record (:func:`~companion.study.records.csv_columns` of the table); floats as ``repr``."""
+    recs = list(records)
+    names = csv_columns(table, recs)
     with path.open("w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=names, lineterminator="\n")
         w.writeheader()
-        for r in records:
-            w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in asdict(r).items()})
+        for r in recs:
+            w.writerow(csv_row(r, names))
     return path
 
 
@@ -89,7 +91,7 @@ def write_study_outputs(outcome: StudyOutcome, results: dict[str, dict[str, dict
     study = outcome.study
     out_dir.mkdir(parents=True, exist_ok=True)
     written = [write_results_json(results, out_dir / "results.json"),
-               write_runs_csv(outcome.records, out_dir / "runs.csv")]
+               write_runs_csv(outcome.records, out_dir / "runs.csv", study.table)]
     info = {
         "study": study.name, "description": study.description,
         "spec": None if study.source is None else str(study.source), "spec_hash": outcome.spec_hash,
@@ -97,6 +99,12 @@ def write_study_outputs(outcome: StudyOutcome, results: dict[str, dict[str, dict
         "config": None if study.config_path is None else str(study.config_path), "commit": git_commit(),
         "overrides": {k: v for k, v in study.overrides},
         "rows": {r.name: {k: v for k, v in r.overrides} for r in study.rows},
+        "scenarios": {s.name: {"overrides": {k: {"same_as": v.key} if isinstance(v, SameAs) else v
+                                             for k, v in s.overrides},
+                               "draws": {k: v if isinstance(v, float) else {"uniform": [v.lo, v.hi]}
+                                         for k, v in s.draws},
+                               "paired_with": s.paired_with}
+                      for s in study.scenarios if s.overrides or s.draws or s.paired_with},
         "where": outcome.where.describe(), "workers": outcome.workers, "wall_time_s": outcome.wall_s,
         "runs_flown": outcome.flown, "runs_reused": outcome.reused,
         "timing": timing_summary(outcome.timings),
@@ -114,8 +122,11 @@ def write_study_outputs(outcome: StudyOutcome, results: dict[str, dict[str, dict
             fig_dir = out_dir if k == 0 and len(outcome.figure_runs) == 1 else out_dir / f"figures_{scenario}"
             if len(pair) == len(study.rows):
                 written.extend(write_figures(pair, fig_dir, area))
-        written.append(plot_tf_by_row(outcome.records, [r.name for r in study.rows],
-                                      [s.name for s in study.table_scenarios], out_dir / "fig_tf_by_row.png"))
+        rows, scenarios = [r.name for r in study.rows], [s.name for s in study.table_scenarios]
+        written.append(plot_tf_by_row(outcome.records, rows, scenarios, out_dir / "fig_tf_by_row.png"))
+        if study.table == "rss":
+            written.append(plot_tf_vs_bound(outcome.records, rows, scenarios,
+                                            out_dir / "fig_tf_vs_bound.png"))
     return written
 
 

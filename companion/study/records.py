@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import typing
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
@@ -47,6 +48,8 @@ class RunRecord:
     planner_failures: int
     ipopt_iterations: int
     error: str = ""
+    outside_area_m: float = math.nan  # farthest any estimate was beyond the area + its margin (0: never)
+    draws: tuple[tuple[str, float], ...] = ()  # the run's draws of config keys (its scenario's ``draws``)
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,6 +64,28 @@ class RunTiming:
 
 
 _RECORD_FLOATS = frozenset(k for k, t in typing.get_type_hints(RunRecord).items() if t is float)
+_OPTIONAL = frozenset({"outside_area_m", "draws"})  # absent from the results files of older batches
+
+BASE_COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(RunRecord) if f.name not in _OPTIONAL)
+"""The columns of ``runs.csv`` of a study with the default table (the paper's runs.csv)."""
+
+
+def csv_columns(table: str, records: Sequence[RunRecord]) -> tuple[str, ...]:
+    """The columns of ``runs.csv``: :data:`BASE_COLUMNS`, and for the ``rss`` table
+    ``outside_area_m`` and one column per drawn config key (in the order first seen)."""
+    if table == "default":
+        return BASE_COLUMNS
+    keys: dict[str, None] = {}
+    for r in records:
+        keys.update((k, None) for k, _ in r.draws)
+    return BASE_COLUMNS + ("outside_area_m", *keys)
+
+
+def csv_row(r: RunRecord, columns: Sequence[str]) -> dict[str, Any]:
+    """A record as a ``runs.csv`` line: floats as ``repr`` (exact), a draw under its key."""
+    values = {f.name: getattr(r, f.name) for f in fields(RunRecord)}
+    values.update(r.draws)
+    return {c: (repr(v) if isinstance(v, float) else v) for c, v in ((c, values.get(c, "")) for c in columns)}
 
 
 def _finite_or_none(x: float) -> float | None:
@@ -72,14 +97,18 @@ def _nan_if_none(x: float | None) -> float:
 
 
 def record_to_json(r: RunRecord) -> dict[str, Any]:
-    return {k: (_finite_or_none(v) if k in _RECORD_FLOATS else v) for k, v in asdict(r).items()}
+    out = {k: (_finite_or_none(v) if k in _RECORD_FLOATS else v) for k, v in asdict(r).items()}
+    out["draws"] = [[k, v] for k, v in r.draws]
+    return out
 
 
 def record_from_json(d: dict[str, Any]) -> RunRecord:
     names = {f.name for f in fields(RunRecord)}
-    if set(d) != names:
+    if not names - _OPTIONAL <= set(d) <= names:
         raise ValueError(f"a run record has the keys {', '.join(sorted(names))}, got {', '.join(sorted(d))}")
     values: dict[str, Any] = {k: (_nan_if_none(v) if k in _RECORD_FLOATS else v) for k, v in d.items()}
+    if "draws" in values:
+        values["draws"] = tuple((str(k), float(v)) for k, v in values["draws"])
     return RunRecord(**values)
 
 

@@ -17,10 +17,20 @@ engine (:mod:`companion.study.engine`) runs. The keys of a spec::
     rows:                         # ... or rows by name (or a list of override mappings)
       nofim: {planner.fim: false}
       fim: {planner.fim: true}
+    table: default                # the statistics of results.json: default | rss
     scenarios:                    # what each run draws; the rows of a scenario fly the same draws
       - name: A
         target: area              # uniform in the search area | [north, east] | {north: v, east: v}
         sigma_m: 0.1              # a number | {uniform: [lo, hi], floor: f}; absent: the config's
+        draws:                    # per run, any numeric config key: a number or {uniform: [lo, hi]}
+          sim.truth_p0_dbm: {uniform: [-50, -30]}
+        overrides:                # applied to every row of the scenario; {same_as: KEY} is the
+          measurement.rss.p0_dbm: {same_as: sim.truth_p0_dbm}   # run's draw of KEY
+      - name: B
+        paired_with: A            # the same draws as A, run for run (give the same target, sigma, draws)
+        target: area
+        sigma_m: 0.1
+        draws: {sim.truth_p0_dbm: {uniform: [-50, -30]}}
       - name: F
         target: [-25, 15]
         runs: 1                   # a fixed number of runs, whatever --runs
@@ -30,9 +40,11 @@ A value given to a config key is checked with :func:`companion.config.replace_pa
 base configuration, so a spec the configuration refuses is refused here, with the path of the
 key in the spec (``grid.planner.weights.fim[2]: must be >= 0.0, got -1``).
 
-Seeding: run ``i`` of the ``k``-th scenario (0-based, in file order) draws its target (north,
-then east) and its sigma from ``SeedSequence(seed, spawn_key=(k, i, 0))`` and its simulation
-seed from ``spawn_key=(k, i, 1)``: never from the row, so the rows of a scenario are a paired
+A run's configuration is its row's, then its scenario's ``overrides`` and ``draws``, then its
+sigma. Seeding: run ``i`` of the ``k``-th scenario (0-based, in file order; a scenario
+``paired_with`` another uses the other's ``k``) draws its target (north, then east), its sigma
+and its ``draws`` (in the spec's order) from ``SeedSequence(seed, spawn_key=(k, i, 0))`` and its
+simulation seed from ``spawn_key=(k, i, 1)``: never from the row, so the rows of a scenario are a paired
 comparison, never from the worker or the number of runs, so a batch gives the same runs however
 it is spread and however far it is extended. A draw consumes the generator only where it is
 random (a fixed target draws nothing).
@@ -63,8 +75,11 @@ from companion.errors import ConfigError
 SPECS_DIR = Path(__file__).resolve().parent / "specs"
 """The built-in studies, shipped with the package (``companion study paper``)."""
 
-_TOP_KEYS = ("study", "description", "config", "runs", "seed", "overrides", "grid", "rows", "scenarios")
-_SCENARIO_KEYS = ("name", "target", "sigma_m", "runs", "figures")
+_TOP_KEYS = ("study", "description", "config", "runs", "seed", "overrides", "grid", "rows", "scenarios",
+             "table")
+_SCENARIO_KEYS = ("name", "target", "sigma_m", "runs", "figures", "draws", "overrides", "paired_with")
+TABLES = ("default", "rss")
+"""The statistics a study's ``results.json`` holds (:mod:`companion.study.summary`)."""
 BASE_ROW = "base"
 """The name of the one row of a spec that has neither ``rows`` nor ``grid``."""
 
@@ -97,6 +112,13 @@ class Uniform:
 Value = float | Uniform
 
 
+@dataclass(frozen=True, slots=True)
+class SameAs:
+    """A scenario override whose value is the run's draw of another config key."""
+
+    key: str
+
+
 def _draw(v: Value, rng: np.random.Generator) -> float:
     return v.draw(rng) if isinstance(v, Uniform) else v
 
@@ -121,6 +143,15 @@ class Scenario:
     sigma_m: Value | None  # None: the row's measurement.sigma_m
     runs: int | None = None  # a fixed number of runs, whatever the study's
     figures: bool = False  # flown for the figures: not in the table; time series kept
+    draws: tuple[tuple[str, Value], ...] = ()  # config keys drawn per run, in the spec's order
+    overrides: tuple[tuple[str, Any], ...] = ()  # applied to its runs; a value may be SameAs(key)
+    paired_with: str | None = None  # the scenario whose draws it flies (the same code)
+
+    def sets(self, drawn: Sequence[tuple[str, float]]) -> tuple[tuple[str, Any], ...]:
+        """The config keys a run of this scenario sets: its overrides (SameAs resolved), its draws."""
+        values = dict(drawn)
+        fixed = tuple((k, values[v.key] if isinstance(v, SameAs) else v) for k, v in self.overrides)
+        return fixed + tuple(drawn)
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,6 +174,8 @@ class Run:
     sigma_m: float | None  # None: the row's measurement.sigma_m
     sim_seed: int
     figures: bool = False
+    draws: tuple[tuple[str, float], ...] = ()  # the scenario's draws for this run
+    sets: tuple[tuple[str, Any], ...] = ()  # every config key the run sets over its row's (draws included)
 
     @property
     def key(self) -> tuple[str, str, int]:
@@ -164,6 +197,7 @@ class Study:
     scenarios: tuple[Scenario, ...]
     runs: int
     seed: int
+    table: str = "default"
 
     def runs_of(self, scenario: Scenario) -> int:
         return scenario.runs if scenario.runs is not None else self.runs
@@ -189,14 +223,14 @@ class Study:
         for sc in self.scenarios:
             draws = [_scenario_draw(sc, self.seed, i) for i in range(self.runs_of(sc))]
             for row in self.rows:
-                out.extend(Run(sc.name, row.name, i, target, sigma, sim_seed, sc.figures)
-                           for i, (target, sigma, sim_seed) in enumerate(draws))
+                out.extend(Run(sc.name, row.name, i, target, sigma, sim_seed, sc.figures, drawn,
+                               sc.sets(drawn))
+                           for i, (target, sigma, sim_seed, drawn) in enumerate(draws))
         return out
 
     def run_config(self, run: Run) -> Config:
-        """The configuration a run flies: its row's, with the run's sigma."""
-        cfg = self.row(run.row).config
-        return cfg if run.sigma_m is None else replace_path(cfg, "measurement.sigma_m", run.sigma_m)
+        """The configuration a run flies: its row's, its scenario's overrides and draws, its sigma."""
+        return apply_run(self.row(run.row).config, run)
 
     def with_(self, *, runs: int | None = None, seed: int | None = None) -> Study:
         """The same study with another number of runs or seed (checked like the spec's)."""
@@ -208,14 +242,35 @@ class Study:
         return out
 
 
-def _scenario_draw(sc: Scenario, seed: int, index: int) -> tuple[tuple[float, float], float | None, int]:
+def apply_run(row_cfg: Config, run: Run) -> Config:
+    """A row's configuration with what the run sets (its scenario's overrides and draws) and its sigma."""
+    cfg = row_cfg
+    for key, value in run.sets:
+        cfg = replace_path(cfg, key, value)
+    return cfg if run.sigma_m is None else replace_path(cfg, "measurement.sigma_m", run.sigma_m)
+
+
+def _scenario_draw(sc: Scenario, seed: int, index: int
+                   ) -> tuple[tuple[float, float], float | None, int, tuple[tuple[str, float], ...]]:
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(sc.code, index, 0)))
     north = _draw(sc.north_m, rng)
     east = _draw(sc.east_m, rng)
     sigma = None if sc.sigma_m is None else _draw(sc.sigma_m, rng)
+    drawn = tuple((k, _draw(v, rng)) for k, v in sc.draws)
     seq = np.random.SeedSequence(seed, spawn_key=(sc.code, index, 1))
     sim_seed = int(seq.generate_state(1, np.uint64)[0])
-    return (north, east), sigma, sim_seed
+    return (north, east), sigma, sim_seed, drawn
+
+
+def _scenario_json(s: Scenario) -> dict[str, Any]:
+    d: dict[str, Any] = {"name": s.name, "code": s.code, "north_m": _value_json(s.north_m),
+                         "east_m": _value_json(s.east_m), "sigma_m": _value_json(s.sigma_m), "runs": s.runs,
+                         "figures": s.figures}
+    if s.draws:
+        d["draws"] = [[k, _value_json(v)] for k, v in s.draws]
+    if s.overrides:
+        d["overrides"] = [[k, {"same_as": v.key} if isinstance(v, SameAs) else v] for k, v in s.overrides]
+    return d
 
 
 def spec_hash(study: Study) -> str:
@@ -223,10 +278,10 @@ def spec_hash(study: Study) -> str:
     data = {
         "seed": study.seed,
         "rows": [[r.name, as_dict(r.config)] for r in study.rows],
-        "scenarios": [{"name": s.name, "code": s.code, "north_m": _value_json(s.north_m),
-                       "east_m": _value_json(s.east_m), "sigma_m": _value_json(s.sigma_m),
-                       "runs": s.runs, "figures": s.figures} for s in study.scenarios],
+        "scenarios": [_scenario_json(s) for s in study.scenarios],
     }
+    if study.table != "default":
+        data["table"] = study.table
     text = json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
@@ -324,8 +379,11 @@ def study_from_dict(data: Mapping[str, Any], *, source: Path | None = None, base
     scenarios = _scenarios(data.get("scenarios"), study_base, rows)
     n_runs = _check_int(data.get("runs", 10) if runs is None else runs, "runs", 1)
     n_seed = _check_int(data.get("seed", 1) if seed is None else seed, "seed", 0)
+    table = data.get("table", "default")
+    if table not in TABLES:
+        raise SpecError("table", f"must be one of {', '.join(TABLES)}, got {table!r}")
     return Study(name, description, source, config_path, source_cfg, study_base, overrides, rows, scenarios,
-                 n_runs, n_seed)
+                 n_runs, n_seed, table)
 
 
 def _check_int(v: Any, path: str, least: int) -> int:
@@ -359,8 +417,11 @@ def _base_config(data: Mapping[str, Any], source: Path | None, base: Config | No
     return None, config_from_dict({})
 
 
-def _overrides(raw: Any, path: str) -> tuple[tuple[str, Any], ...]:
-    """A mapping of config keys to values as (dotted key, value); a mapping value merges into a section."""
+def _overrides(raw: Any, path: str, *, same_as: bool = False) -> tuple[tuple[str, Any], ...]:
+    """A mapping of config keys to values as (dotted key, value); a mapping value merges into a section.
+
+    With ``same_as`` (a scenario's overrides), ``{same_as: KEY}`` is a value: :class:`SameAs`.
+    """
     if raw is None:
         return ()
     if not isinstance(raw, Mapping):
@@ -369,8 +430,14 @@ def _overrides(raw: Any, path: str) -> tuple[tuple[str, Any], ...]:
     for k, v in raw.items():
         if not isinstance(k, str) or not k:
             raise SpecError(f"{path}.{k}", "a config key is a dotted name")
-        if isinstance(v, Mapping):
-            out.extend((f"{k}.{k2}", v2) for k2, v2 in _overrides(v, f"{path}.{k}"))
+        if isinstance(v, Mapping) and set(v) == {"same_as"}:
+            if not same_as:
+                raise SpecError(f"{path}.{k}", "{same_as: KEY} is a value of a scenario's overrides only")
+            if not isinstance(v["same_as"], str) or not v["same_as"]:
+                raise SpecError(f"{path}.{k}.same_as", f"must be a config key, got {v['same_as']!r}")
+            out.append((k, SameAs(v["same_as"])))
+        elif isinstance(v, Mapping):
+            out.extend((f"{k}.{k2}", v2) for k2, v2 in _overrides(v, f"{path}.{k}", same_as=same_as))
         else:
             out.append((k, v))
     return tuple(out)
@@ -489,6 +556,46 @@ def _target(raw: Any, path: str, base: Config) -> tuple[Value, Value]:
     raise SpecError(path, f"must be area, [north, east] or {{north: v, east: v}}, got {raw!r}")
 
 
+def _draws(raw: Any, path: str) -> tuple[tuple[str, Value], ...]:
+    if raw is None:
+        return ()
+    if not isinstance(raw, Mapping) or not raw:
+        raise SpecError(path, "must be a non-empty mapping of config keys to a number or {uniform: [lo, hi]}")
+    out = []
+    for k, v in raw.items():
+        if not isinstance(k, str) or not k:
+            raise SpecError(f"{path}.{k}", "a config key is a dotted name")
+        out.append((k, _value(v, f"{path}.{k}")))
+    return tuple(out)
+
+
+def _check_scenario_sets(sc: Scenario, rows: Sequence[Row], path: str) -> None:
+    """Refuse a scenario whose overrides or draws a row's configuration would refuse, at every
+    combination of the draws' extremes, with the path of the key."""
+    drawn_keys = [k for k, _ in sc.draws]
+    for k, v in sc.overrides:
+        if isinstance(v, SameAs) and v.key not in drawn_keys:
+            known = ", ".join(drawn_keys) or "it has none"
+            raise SpecError(f"{path}.overrides.{k}.same_as",
+                            f"must name one of the scenario's draws ({known}), got {v.key!r}")
+        if k in drawn_keys:
+            raise SpecError(f"{path}.overrides.{k}", "is drawn too (draws): give it in one place")
+    if not sc.draws and not sc.overrides:
+        return
+    extremes = [v.extremes() if isinstance(v, Uniform) else (v,) for _, v in sc.draws]
+    where = {k: f"{path}.overrides.{k}" for k, _ in sc.overrides}
+    where.update({k: f"{path}.draws.{k}" for k in drawn_keys})
+    for combo in itertools.product(*extremes):
+        sets = sc.sets(tuple(zip(drawn_keys, combo, strict=True)))
+        for row in rows:
+            cfg = row.config
+            for key, value in sets:
+                try:
+                    cfg = replace_path(cfg, key, value)
+                except ConfigError as exc:
+                    raise SpecError(where[key], f"{exc} (row {row.name})") from None
+
+
 def _scenarios(raw: Any, base: Config, rows: Sequence[Row]) -> tuple[Scenario, ...]:
     if not isinstance(raw, list) or not raw:
         raise SpecError("scenarios", "must be a non-empty list of scenarios")
@@ -524,7 +631,21 @@ def _scenarios(raw: Any, base: Config, rows: Sequence[Row]) -> tuple[Scenario, .
         if not isinstance(figures, bool):
             raise SpecError(f"{path}.figures", f"must be true or false, got {figures!r}")
         n_runs = None if n is None else _check_int(n, f"{path}.runs", 1)
-        out.append(Scenario(name, k, north, east, sigma, n_runs, figures))
+        draws = _draws(sc.get("draws"), f"{path}.draws")
+        ov = _overrides(sc.get("overrides"), f"{path}.overrides", same_as=True)
+        scenario = Scenario(name, k, north, east, sigma, n_runs, figures, draws, ov)
+        _check_scenario_sets(scenario, rows, path)
+        partner = sc.get("paired_with")
+        if partner is not None:
+            mate = next((s for s in out if s.name == partner), None)
+            if mate is None:
+                raise SpecError(f"{path}.paired_with",
+                                f"must name a scenario given before it, got {partner!r}")
+            if (mate.north_m, mate.east_m, mate.sigma_m, mate.draws) != (north, east, sigma, draws):
+                raise SpecError(f"{path}.paired_with", f"a scenario paired with {partner!r} flies its draws: "
+                                                       "give it the same target, sigma_m and draws")
+            scenario = replace(scenario, code=mate.code, paired_with=mate.name)
+        out.append(scenario)
     if all(s.figures for s in out):
         raise SpecError("scenarios", "at least one scenario must be in the table (figures: false)")
     return tuple(out)

@@ -10,7 +10,7 @@ final error if the mission ended before 20 s. ``mean_bound_s`` is the mean of
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -95,6 +95,107 @@ def format_rows(order: Sequence[tuple[str, str]], results: dict[str, dict[str, d
                       str(row["eloc20_over_5m"]), f"{row['mean_bound_s']:.1f}",
                       fmt(row["ratio_mean_tf_over_bound"], 2)])
     widths = [max(len(r[i]) for r in lines) for i in range(len(cols))]
+    text = []
+    for k, r in enumerate(lines):
+        text.append("  ".join(c.ljust(w) if i < 2 else c.rjust(w)
+                              for i, (c, w) in enumerate(zip(r, widths, strict=True))).rstrip())
+        if k == 0:
+            text.append("  ".join("-" * w for w in widths))
+    return "\n".join(text)
+
+
+RSS_RESULT_KEYS: tuple[str, ...] = (
+    "runs", "localized", "within_rt", "mean_tf_s", "median_tf_s", "p90_tf_s", "mean_eloc_tf_m",
+    "max_eloc_tf_m", "error_over_3sigma", "outside_area", "mean_bound_s",
+)
+"""The keys every row of an ``rss`` table's ``results.json`` has (more follow them)."""
+
+
+def summarize_rss(records: Iterable[RunRecord], radius_m: Callable[[RunRecord], float]) -> dict[str, Any]:
+    """The statistics of one row of the RSS study (``table: rss``).
+
+    ``mean_tf_s`` and its percentiles count a run that is not localized as t_max; ``within_rt``:
+    runs whose final estimate is within r_t (``radius_m`` of the run) of the truth;
+    ``error_over_3sigma``: runs whose final error exceeds 3 times the reported 1-sigma (a run
+    without an estimate counts); ``outside_area``: runs with any estimate beyond the search area
+    plus ``estimator.area_margin_m``; ``mean_bound_s``: the mean of the runs' information
+    bounds (:func:`~companion.study.bound.rss_bound_s`).
+    """
+    recs = list(records)
+    if not recs:
+        raise ValueError("no runs to summarize")
+    tf = np.array([r.t_f_s for r in recs])
+    loc = np.array([r.localized for r in recs])
+    etf = np.array([r.eloc_tf_m for r in recs])
+    sig = np.array([r.estimate_sigma_m for r in recs])
+    bound = np.array([r.bound_s for r in recs])
+    radius = np.array([radius_m(r) for r in recs])
+    within = np.isfinite(etf) & (etf <= radius)
+    over3 = ~(np.isfinite(etf) & np.isfinite(sig)) | (etf > 3.0 * sig)
+    outside = np.array([r.outside_area_m > 0.0 for r in recs])  # NaN (not recorded) counts as not outside
+    mean_tf, mean_bound = float(np.mean(tf)), float(np.mean(bound))
+    return {
+        "runs": len(recs),
+        "localized": int(np.sum(loc)),
+        "within_rt": int(np.sum(within)),
+        "mean_tf_s": mean_tf,
+        "median_tf_s": float(np.median(tf)),
+        "p90_tf_s": float(np.percentile(tf, 90)),
+        "mean_eloc_tf_m": _finite_or_none(float(np.mean(etf))),
+        "max_eloc_tf_m": _finite_or_none(float(np.max(etf))),
+        "error_over_3sigma": int(np.sum(over3)),
+        "outside_area": int(np.sum(outside)),
+        "mean_bound_s": mean_bound,
+        "ratio_mean_tf_over_bound": _finite_or_none(mean_tf / mean_bound) if mean_bound > 0 else None,
+        "max_tf_s": float(np.max(tf)),
+        "median_eloc_tf_m": _finite_or_none(float(np.median(etf))),
+        "replans": int(sum(r.replans for r in recs)),
+        "planner_failures": int(sum(r.planner_failures for r in recs)),
+        "errors": int(sum(bool(r.error) for r in recs)),
+        "not_localized_runs": [r.index for r in recs if not r.localized],
+        "not_within_rt_runs": [r.index for r, w in zip(recs, within, strict=True) if not w],
+        "error_over_3sigma_runs": [r.index for r, o in zip(recs, over3, strict=True) if o],
+        "outside_area_runs": [r.index for r, o in zip(recs, outside, strict=True) if o],
+    }
+
+
+Results = dict[str, dict[str, dict[str, Any]]]
+
+
+def summarize_table(table: str, records: Iterable[RunRecord],
+                    radius_m: Callable[[RunRecord], float] | None = None) -> Results:
+    """``{scenario: {row: statistics}}`` of a study's table (``default``: :func:`summarize`,
+    ``rss``: :func:`summarize_rss` with the runs' r_t), names in sorted order."""
+    if table == "default":
+        return summarize_all(records)
+    if radius_m is None:
+        raise ValueError("the rss table needs each run's r_t")
+    groups: dict[str, dict[str, list[RunRecord]]] = {}
+    for r in records:
+        groups.setdefault(r.scenario, {}).setdefault(r.variant, []).append(r)
+    return {s: {v: summarize_rss(groups[s][v], radius_m) for v in sorted(groups[s])} for s in sorted(groups)}
+
+
+def format_rss_rows(order: Sequence[tuple[str, str]], results: dict[str, dict[str, dict[str, Any]]]) -> str:
+    """The table of an ``rss`` study: one line per (scenario, row) in ``order``."""
+    cols = ("scenario", "row", "runs", "localized", "within r_t", "errors", "mean t_f [s]", "median t_f",
+            "p90 t_f", "mean e_loc(t_f) [m]", "max e_loc", "err>3sigma", "outside area", "bound [s]",
+            "t_f/bound")
+    lines: list[list[str]] = [list(cols)]
+    for s, v in order:
+        row = results.get(s, {}).get(v)
+        if row is None:
+            continue
+        lines.append([s, v, str(row["runs"]), f"{row['localized']}/{row['runs']}",
+                      f"{row['within_rt']}/{row['runs']}", str(row["errors"]), f"{row['mean_tf_s']:.1f}",
+                      f"{row['median_tf_s']:.1f}", f"{row['p90_tf_s']:.1f}", fmt(row["mean_eloc_tf_m"], 2),
+                      fmt(row["max_eloc_tf_m"], 2), str(row["error_over_3sigma"]), str(row["outside_area"]),
+                      f"{row['mean_bound_s']:.1f}", fmt(row["ratio_mean_tf_over_bound"], 2)])
+    return _align(lines)
+
+
+def _align(lines: list[list[str]]) -> str:
+    widths = [max(len(r[i]) for r in lines) for i in range(len(lines[0]))]
     text = []
     for k, r in enumerate(lines):
         text.append("  ".join(c.ljust(w) if i < 2 else c.rjust(w)

@@ -4,26 +4,33 @@
 ``fly(runner, run)``. The :class:`StudyRunner` travels with each task (it is small before its
 first run: the rows' configurations), and each worker process keeps the first runner it sees
 for a study (:data:`_RUNNERS`, keyed by :attr:`StudyRunner.cache_key`), so that it builds each
-row's NLP once and reuses it for every run of that row it flies. A planner gives the same
-result for a run whatever it solved before (the measurement sigma is a parameter of each
-request), so the results do not depend on how runs are spread over workers.
+row's NLP once and reuses it for every run of that row it flies (a run whose scenario sets
+planner-relevant keys, such as the path-loss exponent a ``known`` RSS row is told, gets a
+planner built for its own configuration; keys under ``sim.`` never need one). A planner gives
+the same result for a run whatever it solved before (the measurement sigma is a parameter of
+each request), so the results do not depend on how runs are spread over workers.
 
 A run whose simulation raises is returned as a record with its error (the batch goes on).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import logging
 import math
 import time
 from collections import OrderedDict
 from typing import TYPE_CHECKING, Any
 
-from companion.config import Config, replace_path
+import numpy as np
+
+from companion.config import Config, as_dict
+from companion.config.schema import SimConfig
 from companion.study.bound import bound_for
 from companion.study.figures import FigureRun
 from companion.study.records import RunRecord, RunTiming
-from companion.study.spec import Run
+from companion.study.spec import Run, apply_run
 
 if TYPE_CHECKING:
     from companion.planning import Planner
@@ -39,16 +46,33 @@ builds its planners once per study rather than once per run (bounded: a long-liv
 worker serves one study after another)."""
 
 
+_MAX_RUN_PLANNERS = 2
+"""Planners built for one run's own configuration, kept per runner (the next run may share it)."""
+
+
 def run_config(row_cfg: Config, run: Run) -> Config:
-    """A row's configuration with the run's sigma."""
-    return row_cfg if run.sigma_m is None else replace_path(row_cfg, "measurement.sigma_m", run.sigma_m)
+    """A row's configuration with what the run sets (its scenario's overrides and draws) and its sigma."""
+    return apply_run(row_cfg, run)
+
+
+def outside_area_m(cfg: Config, estimates_ne_m: np.ndarray) -> float:
+    """How far beyond the search area plus ``estimator.area_margin_m`` the farthest estimate was (0: none)."""
+    e = np.asarray(estimates_ne_m, dtype=float).reshape(-1, 2)
+    e = e[np.all(np.isfinite(e), axis=1)]
+    if not len(e):
+        return 0.0
+    a, m = cfg.area, cfg.estimator.area_margin_m
+    dn = np.maximum.reduce([a.north_min_m - m - e[:, 0], e[:, 0] - a.north_max_m - m, np.zeros(len(e))])
+    de = np.maximum.reduce([a.east_min_m - m - e[:, 1], e[:, 1] - a.east_max_m - m, np.zeros(len(e))])
+    return float(np.max(np.hypot(dn, de)))
 
 
 def error_record(run: Run, cfg: Config, error: str) -> RunRecord:
     """The record of a run that did not finish: not localized, at t_max, with its error."""
     return RunRecord(run.scenario, run.row, run.index, *run.target_ne_m, cfg.measurement.sigma_m,
                      run.sim_seed, False, cfg.termination.max_time_s, math.nan, math.nan,
-                     bound_for(cfg, run.target_ne_m), math.nan, math.nan, math.nan, 0, 0, 0, error=error)
+                     bound_for(cfg, run.target_ne_m), math.nan, math.nan, math.nan, 0, 0, 0, error=error,
+                     draws=run.draws)
 
 
 class StudyRunner:
@@ -62,6 +86,7 @@ class StudyRunner:
         self.cache_key = cache_key
         self.row_configs = row_configs
         self._planners: dict[str, Planner] = {}
+        self._run_planners: OrderedDict[str, Planner] = OrderedDict()
 
     def __getstate__(self) -> dict[str, Any]:
         return {"cache_key": self.cache_key, "row_configs": self.row_configs}
@@ -70,14 +95,28 @@ class StudyRunner:
         self.cache_key = state["cache_key"]
         self.row_configs = state["row_configs"]
         self._planners = {}
+        self._run_planners = OrderedDict()
 
     def _planner(self, row: str, cfg: Config) -> Planner:
+        """The row's planner, or one for ``cfg`` when it differs from the row's beyond ``sim.``."""
         from companion.planning import Planner
 
-        p = self._planners.get(row)
+        row_cfg = self.row_configs[row]
+        if dataclasses.replace(cfg, sim=row_cfg.sim, measurement=row_cfg.measurement) == row_cfg and (
+                dataclasses.replace(cfg.measurement, sigma_m=row_cfg.measurement.sigma_m)
+                == row_cfg.measurement):
+            p = self._planners.get(row)  # the sigma of a run is a parameter of each solve
+            if p is None:
+                p = self._planners[row] = Planner(cfg)
+            return p
+        key = json.dumps(as_dict(dataclasses.replace(cfg, sim=SimConfig())), sort_keys=True, default=str)
+        p = self._run_planners.get(key)
         if p is None:
-            p = Planner(cfg)
-            self._planners[row] = p
+            p = self._run_planners[key] = Planner(cfg)
+            while len(self._run_planners) > _MAX_RUN_PLANNERS:
+                self._run_planners.popitem(last=False)
+        else:
+            self._run_planners.move_to_end(key)
         return p
 
     def __call__(self, run: Run) -> RunOutput:
@@ -98,7 +137,8 @@ class StudyRunner:
             run.scenario, run.row, run.index, *run.target_ne_m, cfg.measurement.sigma_m, run.sim_seed,
             bool(res.localized), float(res.time_s), float(res.eloc_final_m), float(res.eloc_20_m), bound,
             float(est[0]), float(est[1]), float(res.estimate_sigma_m), len(res.replans),
-            sum(not r.ok for r in res.replans), sum(max(r.iterations, 0) for r in res.replans))
+            sum(not r.ok for r in res.replans), sum(max(r.iterations, 0) for r in res.replans),
+            outside_area_m=outside_area_m(cfg, res.estimates_ne_m), draws=run.draws)
         timing = RunTiming(run.scenario, run.row, run.index, wall, tuple(r.solve_time_s for r in res.replans))
         fig = None
         if run.figures:
