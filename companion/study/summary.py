@@ -104,6 +104,10 @@ def format_rows(order: Sequence[tuple[str, str]], results: dict[str, dict[str, d
     return "\n".join(text)
 
 
+OUTSIDE_TOLERANCE_M = 1e-3
+"""An estimate counts as outside the area + margin when it is beyond it by more than this (an
+estimate held on the boundary by the area prior is inside)."""
+
 RSS_RESULT_KEYS: tuple[str, ...] = (
     "runs", "localized", "within_rt", "mean_tf_s", "median_tf_s", "p90_tf_s", "mean_eloc_tf_m",
     "max_eloc_tf_m", "error_over_3sigma", "outside_area", "mean_bound_s",
@@ -132,7 +136,7 @@ def summarize_rss(records: Iterable[RunRecord], radius_m: Callable[[RunRecord], 
     radius = np.array([radius_m(r) for r in recs])
     within = np.isfinite(etf) & (etf <= radius)
     over3 = ~(np.isfinite(etf) & np.isfinite(sig)) | (etf > 3.0 * sig)
-    outside = np.array([r.outside_area_m > 0.0 for r in recs])  # NaN (not recorded) counts as not outside
+    outside = np.array([r.outside_area_m > OUTSIDE_TOLERANCE_M for r in recs])  # NaN (not recorded): no
     mean_tf, mean_bound = float(np.mean(tf)), float(np.mean(bound))
     return {
         "runs": len(recs),
