@@ -230,7 +230,8 @@ def plot_tf_vs_bound(records: Sequence[Any], rows: Sequence[str], scenarios: Seq
                 color = _CYCLE[k % len(_CYCLE)]
                 ok = [r for r in rs if r.localized]
                 bad = [r for r in rs if not r.localized]
-                ax.scatter([r.bound_s for r in ok], [r.t_f_s for r in ok], s=14, color=color, label=v)
+                if ok:
+                    ax.scatter([r.bound_s for r in ok], [r.t_f_s for r in ok], s=14, color=color, label=v)
                 if bad:
                     ax.scatter([r.bound_s for r in bad], [r.t_f_s for r in bad], s=24, marker="x",
                                color=color, label=f"{v}: not localized")
