@@ -154,7 +154,7 @@ def _add_study_parser(sub: Any) -> None:
     """``companion study``: a study from a spec file (see companion/study/spec.py, docs/studies.md)."""
     sp = sub.add_parser("study", help="run a study from a spec file: rows of config overrides x scenarios "
                         "x runs")
-    sp.add_argument("spec", help="the spec file (YAML), or the name of a built-in study (paper)")
+    sp.add_argument("spec", help="the spec file (YAML), or the name of a built-in study (paper, rss)")
     sp.add_argument("--runs", type=int, help="runs per scenario and row (default: the spec's)")
     sp.add_argument("--seed", type=int, help="seed of the draws and the noise, >= 0 (default: the spec's)")
     sp.add_argument("--config", help="base YAML config (default: the spec's, else configs/default.yaml)")
