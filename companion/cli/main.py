@@ -49,6 +49,7 @@ def _write_json(path: str, data: Any) -> None:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
+    from companion.cli.flight import apply_overrides
     from companion.study.sim import simulate
 
     cfg = _load(args.config)
@@ -60,6 +61,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         cfg = replace_path(cfg, "planner.fim", False)
     if args.faithful:
         cfg = replace_path(cfg, "planner.faithful", True)
+    cfg = apply_overrides(cfg, args.set or [])
     targets = args.target or [(-25.0, 15.0)]
     for t in targets:
         warn_target_outside(cfg, t)
@@ -206,7 +208,7 @@ def _add_study_parser(sub: Any) -> None:
     """``companion study``: a study from a spec file (see companion/study/spec.py, docs/studies.md)."""
     sp = sub.add_parser("study", help="run a study from a spec file: rows of config overrides x scenarios "
                         "x runs")
-    sp.add_argument("spec", help="the spec file (YAML), or the name of a built-in study (paper)")
+    sp.add_argument("spec", help="the spec file (YAML), or the name of a built-in study (paper, rss)")
     sp.add_argument("--runs", type=int, help="runs per scenario and row (default: the spec's)")
     sp.add_argument("--seed", type=int, help="seed of the draws and the noise, >= 0 (default: the spec's)")
     sp.add_argument("--config", help="base YAML config (default: the spec's, else configs/default.yaml)")
@@ -329,6 +331,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=1)
     s.add_argument("--no-fim", action="store_true", help="drop the FIM term from the cost")
     s.add_argument("--faithful", action="store_true", help="the paper's cost as written")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override any config key (after the other options), e.g. sim.truth_p0_dbm=-46")
     s.add_argument("--json", help="write the result as JSON here")
     s.set_defaults(func=cmd_sim)
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import typing
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
@@ -52,6 +53,8 @@ class RunRecord:
     time the last one was, ``eloc_tf_m`` the largest error of the final estimates, the target
     and the estimate beacon 0's, ``eloc20_m`` NaN, and ``first_s`` when the first was localized."""
     first_s: float | None = None  # None: one beacon, or none localized (not NaN: records compare equal)
+    outside_area_m: float = math.nan  # farthest any estimate was beyond the area + its margin (0: never)
+    draws: tuple[tuple[str, float], ...] = ()  # the run's draws of config keys (its scenario's ``draws``)
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,15 +69,34 @@ class RunTiming:
 
 
 _RECORD_FLOATS = frozenset(k for k, t in typing.get_type_hints(RunRecord).items() if t is float)
+_OPTIONAL = frozenset({"outside_area_m", "draws"})  # absent from the results files of older batches
 MULTI_FIELDS = ("beacons", "first_s")
 """The fields of a multi-beacon run, left out of the JSON and CSV forms of a one-beacon record
 (one-beacon batches write what they wrote before)."""
 
+BASE_COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(RunRecord)
+                                      if f.name not in _OPTIONAL and f.name not in MULTI_FIELDS)
+"""The columns of ``runs.csv`` of a one-beacon study with the default table (the paper's runs.csv)."""
 
-def record_names(records: list[RunRecord] | None = None) -> list[str]:
-    """The columns of ``runs.csv``: the multi-beacon ones only when a record has several beacons."""
-    multi = records is not None and any(r.beacons != 1 for r in records)
-    return [f.name for f in fields(RunRecord) if multi or f.name not in MULTI_FIELDS]
+
+def csv_columns(table: str, records: Sequence[RunRecord]) -> tuple[str, ...]:
+    """The columns of ``runs.csv``: :data:`BASE_COLUMNS`, the multi-beacon fields when a record has
+    several beacons, and for the ``rss`` table ``outside_area_m`` and one column per drawn config
+    key (in the order first seen)."""
+    base = BASE_COLUMNS + (MULTI_FIELDS if any(r.beacons != 1 for r in records) else ())
+    if table == "default":
+        return base
+    keys: dict[str, None] = {}
+    for r in records:
+        keys.update((k, None) for k, _ in r.draws)
+    return base + ("outside_area_m", *keys)
+
+
+def csv_row(r: RunRecord, columns: Sequence[str]) -> dict[str, Any]:
+    """A record as a ``runs.csv`` line: floats as ``repr`` (exact), a draw under its key."""
+    values = {f.name: getattr(r, f.name) for f in fields(RunRecord)}
+    values.update(r.draws)
+    return {c: (repr(v) if isinstance(v, float) else v) for c, v in ((c, values.get(c, "")) for c in columns)}
 
 
 def _finite_or_none(x: float) -> float | None:
@@ -90,14 +112,18 @@ def record_to_json(r: RunRecord) -> dict[str, Any]:
     if r.beacons == 1:
         for k in MULTI_FIELDS:
             d.pop(k)
-    return {k: (_finite_or_none(v) if k in _RECORD_FLOATS else v) for k, v in d.items()}
+    out = {k: (_finite_or_none(v) if k in _RECORD_FLOATS else v) for k, v in d.items()}
+    out["draws"] = [[k, v] for k, v in r.draws]
+    return out
 
 
 def record_from_json(d: dict[str, Any]) -> RunRecord:
     names = {f.name for f in fields(RunRecord)}
-    if set(d) != names and set(d) != names - set(MULTI_FIELDS):
+    if not names - _OPTIONAL - set(MULTI_FIELDS) <= set(d) <= names:
         raise ValueError(f"a run record has the keys {', '.join(sorted(names))}, got {', '.join(sorted(d))}")
     values: dict[str, Any] = {k: (_nan_if_none(v) if k in _RECORD_FLOATS else v) for k, v in d.items()}
+    if "draws" in values:
+        values["draws"] = tuple((str(k), float(v)) for k, v in values["draws"])
     return RunRecord(**values)
 
 
