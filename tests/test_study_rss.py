@@ -214,7 +214,7 @@ def test_a_run_s_command_flies_its_configuration(tmp_path: Path) -> None:
         cfg = load_config(args.config)
         cfg = replace_path(cfg, "measurement.sigma_m", args.sigma)
         assert apply_overrides(cfg, args.set) == st.run_config(run)
-        assert tuple(args.target) == run.target_ne_m and args.seed == run.sim_seed
+        assert args.target == [run.target_ne_m] and args.seed == run.sim_seed  # --target repeats: one beacon
 
 
 SMALL = {"runs": 2, "overrides": {"termination.max_time_s": 20.0}}
