@@ -664,8 +664,9 @@ def _scenarios(raw: Any, base: Config, rows: Sequence[Row]) -> tuple[Scenario, .
                                 f"must name a scenario given before it, got {partner!r}")
             if (mate.north_m, mate.east_m, mate.sigma_m, mate.draws, mate.beacons) != \
                     (north, east, sigma, draws, beacons):
-                raise SpecError(f"{path}.paired_with", f"a scenario paired with {partner!r} flies its draws: "
-                                                       "give it the same target, sigma_m and draws (and beacons)")
+                raise SpecError(f"{path}.paired_with",
+                                f"a scenario paired with {partner!r} flies its draws: "
+                                "give it the same target, sigma_m and draws (and beacons)")
             scenario = replace(scenario, code=mate.code, paired_with=mate.name)
         out.append(scenario)
     if all(s.figures for s in out):
