@@ -98,18 +98,26 @@ class MultiSearch:
 
     # ------------------------------------------------------------------ inputs
 
-    def add_position(self, point: TrackPoint) -> bool:
-        return self.track.add(point)
-
-    def add_measurement(self, time_s: float, value: float, kind: str,
-                        beacon_id: int = 0) -> MeasurementOutcome | None:
-        """A reading of ``beacon_id`` at ``time_s``; None for an id not searched for (counted)."""
+    def _pipeline_of(self, beacon_id: int) -> SearchPipeline | None:
+        """The pipeline of ``beacon_id``, started on its first reading under ``auto``; None (counted)
+        for an id not searched for."""
         p = self.beacons.get(beacon_id)
         if p is None:
             if self.ids is not None or not 0 <= beacon_id <= 9:
                 self.unknown_id += 1
                 return None
             p = self._add_beacon(beacon_id)
+        return p
+
+    def add_position(self, point: TrackPoint) -> bool:
+        return self.track.add(point)
+
+    def add_measurement(self, time_s: float, value: float, kind: str,
+                        beacon_id: int = 0) -> MeasurementOutcome | None:
+        """A reading of ``beacon_id`` at ``time_s``; None for an id not searched for (counted)."""
+        p = self._pipeline_of(beacon_id)
+        if p is None:
+            return None
         out = p.add_measurement(time_s, value, kind)
         if out.status in ("accepted", "rejected"):
             self.last_heard[beacon_id] = time_s
@@ -117,12 +125,9 @@ class MultiSearch:
 
     def add_paired(self, measurement: Measurement, beacon_id: int = 0) -> MeasurementOutcome | None:
         """A reading already paired with the sensor position (the simulator's)."""
-        p = self.beacons.get(beacon_id)
+        p = self._pipeline_of(beacon_id)
         if p is None:
-            if self.ids is not None or not 0 <= beacon_id <= 9:
-                self.unknown_id += 1
-                return None
-            p = self._add_beacon(beacon_id)
+            return None
         out = p.add_paired(measurement)
         self.last_heard[beacon_id] = measurement.time_s
         return out

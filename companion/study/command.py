@@ -154,6 +154,27 @@ def format_results(study: Study, results: Results) -> str:
     return fmt_rows(table_order(study), results)
 
 
+def study_out_dir(study: Study, out: str | None) -> Path:
+    """``--out``, or out/study/<study>."""
+    return Path(out) if out is not None else Path("out") / "study" / study.name
+
+
+def announce_and_fly(prog: str, study: Study, out_dir: Path, where: Where, *, dry_run: bool, fresh: bool,
+                     progress: bool, echo: Callable[[str], None]) -> StudyOutcome | int:
+    """Say what the batch means and how much of it is done; with ``dry_run`` stop there (0),
+    otherwise fly what is missing: its outcome, or the exit status after one line saying why not."""
+    try:
+        if dry_run:
+            announce(study, 0 if fresh else already_done(study, out_dir), out_dir, where, echo)
+            return 0
+        batch = Batch(study, out_dir, fresh=fresh, commit=git_commit())
+        announce(study, len(batch.done), out_dir, where, echo)
+    except JournalMismatch as exc:
+        _err(prog, str(exc))
+        return 2
+    return fly_batch(prog, batch, where, progress=progress)
+
+
 def study_command(*, spec: str, runs: int | None, seed: int | None, out: str | None, workers: int | None,
                   scheduler: str | None, dry_run: bool, config: str | None = None, fresh: bool = False,
                   progress: bool = True, echo: Callable[[str], None] = print) -> int:
@@ -167,17 +188,9 @@ def study_command(*, spec: str, runs: int | None, seed: int | None, out: str | N
     except ConfigError as exc:
         _err(prog, f"{spec}: {exc}")
         return 2
-    out_dir = Path(out) if out is not None else Path("out") / "study" / study.name
-    try:
-        if dry_run:
-            announce(study, 0 if fresh else already_done(study, out_dir), out_dir, where, echo)
-            return 0
-        batch = Batch(study, out_dir, fresh=fresh, commit=git_commit())
-        announce(study, len(batch.done), out_dir, where, echo)
-    except JournalMismatch as exc:
-        _err(prog, str(exc))
-        return 2
-    res = fly_batch(prog, batch, where, progress=progress)
+    out_dir = study_out_dir(study, out)
+    res = announce_and_fly(prog, study, out_dir, where, dry_run=dry_run, fresh=fresh, progress=progress,
+                           echo=echo)
     if isinstance(res, int):
         return res
     results = study_results(res)

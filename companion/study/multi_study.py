@@ -21,9 +21,14 @@ from typing import Any
 import numpy as np
 
 from companion.errors import ConfigError
-from companion.study.command import DEFAULT_CONFIG, _err, announce, batch_where, failures_text, fly_batch
-from companion.study.engine import Batch, already_done
-from companion.study.journal import JournalMismatch
+from companion.study.command import (
+    DEFAULT_CONFIG,
+    _err,
+    announce_and_fly,
+    batch_where,
+    failures_text,
+    study_out_dir,
+)
 from companion.study.outputs import git_commit, json_clean, timing_summary, write_results_json, write_runs_csv
 from companion.study.records import RunRecord
 from companion.study.spec import MAX_BEACONS, Study, load_study
@@ -155,17 +160,9 @@ def multi_command(*, beacons: int | None, runs: int | None, seed: int | None, ou
     except ConfigError as exc:
         _err(prog, str(exc))
         return 2
-    out_dir = Path(out) if out is not None else Path("out") / "study" / study.name
-    try:
-        if dry_run:
-            announce(study, 0 if fresh else already_done(study, out_dir), out_dir, where, echo)
-            return 0
-        batch = Batch(study, out_dir, fresh=fresh, commit=git_commit())
-        announce(study, len(batch.done), out_dir, where, echo)
-    except JournalMismatch as exc:
-        _err(prog, str(exc))
-        return 2
-    res = fly_batch(prog, batch, where, progress=progress)
+    out_dir = study_out_dir(study, out)
+    res = announce_and_fly(prog, study, out_dir, where, dry_run=dry_run, fresh=fresh, progress=progress,
+                           echo=echo)
     if isinstance(res, int):
         return res
     table = [s.name for s in study.table_scenarios]
