@@ -22,10 +22,10 @@ demo: $(BIN)/.installed
 	$(BIN)/companion demo --flavour $(FLAVOUR) --target -25,15 --seed 1 --out $(OUT)
 
 test: $(BIN)/.installed
-	$(BIN)/python -m pytest -q -n $(JOBS) -m "not soak"
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist worksteal -m "not soak"
 
 test-fast: $(BIN)/.installed
-	$(BIN)/python -m pytest -q -n $(JOBS) -m "not slow"
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist worksteal -m "not slow"
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check companion sitl_mock tests benchmarks tools
