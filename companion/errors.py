@@ -53,7 +53,10 @@ class CommandTimeout(VehicleError):
         self.command = command
         self.attempts = attempts
         self.timeout_s = timeout_s
-        super().__init__(f"command {command}: no ACK after {attempts} attempt(s) of {timeout_s:g} s")
+        # No ACK at all: each command or its ACK was lost on the link, or the autopilot ignored
+        # the command; a reason built from this error names both, so that it points at the link.
+        super().__init__(f"command {command}: no ACK after {attempts} attempt(s) of {timeout_s:g} s "
+                         "(lost on the link, or ignored by the autopilot)")
 
 
 class LinkLost(VehicleError):
