@@ -19,23 +19,17 @@ from typing import Any
 import aiohttp
 import numpy as np
 import pytest
+from fake_mission import ALT, CONFIGS, TARGET, Clock, fly_a_circle, make_mission
 
-from companion.app.mission import Mission
 from companion.app.snapshot import Snapshotter, ellipse_axes, sigma_ellipse_ne
 from companion.app.web import WebServer, _Client, serve
-from companion.config import Config, config_from_dict, replace_path
+from companion.config import config_from_dict, replace_path
 from companion.config.loader import load_config
 from companion.config.schema import WebConfig
 from companion.errors import CompanionError, ConfigError
 from companion.maths.trajectory import Trajectory
-from companion.mavlink.events import BeaconMeasurement, Heartbeat, Stats
+from companion.mavlink.events import Heartbeat, Stats
 from companion.mavlink.link import LinkState
-from companion.search.tracking import TrackPoint
-
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
-TARGET = (-12.0, 7.0)
-ALT = 10.0
-
 
 # ------------------------------------------------------------------------------ config
 
@@ -75,40 +69,6 @@ def test_configs_have_a_web_section_that_is_off(name: str) -> None:
 
 
 # ------------------------------------------------------------------------------ a mission that never runs
-
-
-class Clock:
-    def __init__(self) -> None:
-        self.t = 1000.0
-
-    def __call__(self) -> float:
-        return self.t
-
-
-def make_mission(tmp_path: Path, cfg: Config | None = None) -> tuple[Mission, Clock]:
-    cfg = cfg or replace_path(load_config(CONFIGS / "default.yaml"), "area.obstacles",
-                              [{"north_m": 5.0, "east_m": -5.0, "radius_m": 2.0}])
-    a, m = cfg.area, cfg.density.margin_m
-    planner = SimpleNamespace(domain_n=(a.north_min_m - m, a.north_max_m + m),
-                              domain_e=(a.east_min_m - m, a.east_max_m + m))
-    clock = Clock()
-    mission = Mission(cfg, log_dir=tmp_path / "logs", clock=clock, planner=planner)  # type: ignore[arg-type]
-    return mission, clock
-
-
-def fly_a_circle(mission: Mission, clock: Clock, n: int = 60, seed: int = 3) -> None:
-    """What the position and beacon tasks would do: a circle of radius 15 m, a range each step."""
-    rng = np.random.default_rng(seed)
-    for k in range(n):
-        clock.t += 0.5
-        t = mission.now()
-        a = 2 * math.pi * k / 40
-        pn, pe = 15 * math.cos(a), 15 * math.sin(a)
-        mission.search.add_position(TrackPoint(t, pn, pe, -ALT, -math.sin(a), math.cos(a), 0.0))
-        mission._path.append((t, pn, pe))
-        r = math.sqrt((pn - TARGET[0]) ** 2 + (pe - TARGET[1]) ** 2 + ALT**2) + rng.normal(0, 0.3)
-        mission._on_measurement(BeaconMeasurement(system=1, component=158, received_s=clock.t, kind="range",
-                                                  value=float(r), time_boot_s=t))
 
 
 def straight(t0: float, start: tuple[float, float], end: tuple[float, float],
@@ -217,6 +177,39 @@ def test_snapshot_shows_the_path_estimate_ellipse_density_setpoint_and_link(tmp_
     assert link["frames_per_s"] == pytest.approx(80.0)
     assert link["heartbeat_age_s"] == pytest.approx(0.4)
     assert link["state"] == "up" and link["autopilot"]["armed"] is True
+
+
+TARGETS_2 = ((-12.0, 7.0), (9.0, -10.0))
+
+
+def test_snapshot_shows_every_beacon_with_its_own_estimate_and_where_its_search_stands(
+        tmp_path: Path) -> None:
+    cfg = replace_path(load_config(CONFIGS / "default.yaml"), "beacon.ids", [0, 1, 2])
+    mission, clock = make_mission(tmp_path, cfg)
+    fly_a_circle(mission, clock, seed=5, targets=TARGETS_2)  # beacon 2 is never heard
+    snaps = Snapshotter(mission)
+    snap = assert_strict_json(snaps.take())
+    assert [b["id"] for b in snap["beacons"]] == [0, 1]  # no estimate of beacon 2, nothing to draw
+    for b, target in zip(snap["beacons"], TARGETS_2, strict=True):
+        est = mission.search.beacons[b["id"]].estimate
+        assert est is not None
+        assert (b["north_m"], b["east_m"], b["sigma_m"]) == (est.north_m, est.east_m, est.sigma_m)
+        assert math.hypot(b["north_m"] - target[0], b["east_m"] - target[1]) < 1.0
+        assert len(b["ellipse"]) > 3 and b["localized"] is False and b["silent"] is False
+    assert [b["focus"] for b in snap["beacons"]] == [b["id"] == mission.search.focus_id
+                                                     for b in snap["beacons"]]
+    # the vehicle over beacon 1's estimate: beacon 1 is localized, the search goes on for 0
+    e1 = mission.search.beacons[1].estimate
+    assert e1 is not None
+    assert mission.search.is_localized(np.array([e1.north_m, e1.east_m])) is False
+    snap = assert_strict_json(snaps.take())
+    b0, b1 = snap["beacons"]
+    assert b1["localized"] is True and b1["localized_at_s"] == pytest.approx(mission.now(), abs=0.01)
+    assert b0["localized"] is False and b0["localized_at_s"] is None
+    # silent for longer than beacon.silence_timeout_s: beacon 0 is given up as silent
+    clock.t += cfg.beacon.silence_timeout_s + 1.0
+    b0, b1 = assert_strict_json(snaps.take())["beacons"]
+    assert b0["silent"] is True and b1["silent"] is False  # a localized beacon is not "silent"
 
 
 def test_snapshot_reads_and_never_advances_the_commanded_trajectory(tmp_path: Path) -> None:

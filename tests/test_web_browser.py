@@ -219,3 +219,75 @@ def test_the_page_shows_the_demo_mission_as_report_json_has_it(tmp_path: Path) -
     assert (out / "mission.kml").stat().st_size > 0
     for name in ("operator_page_live.png", "operator_page_end.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.timeout(120)
+def test_the_page_draws_every_beacon_and_marks_the_one_found(tmp_path: Path) -> None:
+    """Several beacons: a mission that never runs (tests/fake_mission.py) served on a thread's
+    event loop; beacons 0 and 1 heard along a circle, 2 never, 1 localized."""
+    sync_api = require_browser()
+    import asyncio
+
+    import numpy as np
+    from fake_mission import CONFIGS, fly_a_circle, make_mission
+
+    from companion.app.web import serve
+    from companion.config import replace_path
+    from companion.config.loader import load_config
+    from companion.config.schema import WebConfig
+
+    cfg = replace_path(load_config(CONFIGS / "default.yaml"), "beacon.ids", [0, 1, 2])
+    mission, _clock = make_mission(tmp_path, cfg)
+    fly_a_circle(mission, _clock, seed=5, targets=((-12.0, 7.0), (9.0, -10.0)))
+    e1 = mission.search.beacons[1].estimate
+    assert e1 is not None
+    assert mission.search.is_localized(np.array([e1.north_m, e1.east_m])) is False  # 0 is left
+    focus = mission.search.focus_id
+
+    loop = asyncio.new_event_loop()
+    ready, url = threading.Event(), []
+    stop = asyncio.Event()
+
+    async def main() -> None:
+        async with serve(mission, WebConfig(enabled=True, port=0)) as server:
+            url.append(server.url)
+            ready.set()
+            await stop.wait()
+
+    th = threading.Thread(target=loop.run_until_complete, args=(main(),), daemon=True)
+    th.start()
+    try:
+        assert ready.wait(30), "the page's server did not start"
+        with sync_api.sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True)
+            page = browser.new_page(viewport={"width": 1280, "height": 900})
+            errors: list[str] = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(url[0])
+            page.wait_for_selector("#estimate-1", state="attached", timeout=30_000)
+            page.screenshot(path=str(tmp_path / "operator_page_beacons.png"))
+            shown = {
+                "groups": page.eval_on_selector_all("#beacons > g", "gs => gs.map(g => g.id)"),
+                "class0": attr(page, "#beacon-0", "class"), "class1": attr(page, "#beacon-1", "class"),
+                "label0": text(page, "#label-0"), "label1": text(page, "#label-1"),
+                "state0": text(page, "#est-state-0"), "state1": text(page, "#est-state-1"),
+                "north": [float(attr(page, f"#estimate-{i}", "data-north")) for i in (0, 1)],
+                "ellipse1": points(page, "#ellipse-1"), "zoom": attr(page, "#zoom", "data-beacon"),
+            }
+            assert errors == [], errors
+            browser.close()
+    finally:
+        loop.call_soon_threadsafe(stop.set)
+        th.join(15)
+
+    assert shown["groups"] == ["beacon-0", "beacon-1"]  # beacon 2 has no estimate: nothing drawn
+    assert "found" in shown["class1"].split() and "found" not in shown["class0"].split()
+    assert shown["label1"] == "beacon 1 ✓" and shown["label0"] == "beacon 0"
+    assert shown["state1"].startswith("localized at ")
+    assert shown["state0"] in ("flying to it", "listening")
+    for i in (0, 1):
+        est = mission.search.beacons[i].estimate
+        assert est is not None and shown["north"][i] == pytest.approx(est.north_m, abs=1e-9)
+    radii = [math.hypot(n - e1.north_m, e - e1.east_m) for n, e in shown["ellipse1"]]
+    assert max(radii) == pytest.approx(e1.sigma_m, abs=5e-4)
+    assert shown["zoom"] == str(focus)  # the zoom follows the beacon being planned for

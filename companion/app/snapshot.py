@@ -115,7 +115,7 @@ class Snapshotter:
         self._density_t: float | None = None
         self._density_n = -1
         self._frames: list[tuple[float, int]] = []  # (mission time, endpoint frames) for frames/s
-        self._beacon_of: tuple[Estimate, dict[str, Any]] | None = None  # the estimator's last, converted
+        self._beacon_of: dict[int, tuple[Estimate, dict[str, Any]]] = {}  # each beacon's last, converted
         self._plan_of: tuple[Trajectory, list[list[float]]] | None = None  # the active plan, sampled
         self._solves_of: tuple[int, dict[str, Any]] | None = None  # (solves seen, their figures)
         self.taken = 0
@@ -184,10 +184,11 @@ class Snapshotter:
         return plan
 
     def _beacon(self, beacon_id: int, est: Estimate) -> dict[str, Any]:
-        """The estimate, its ellipse and lat/lon; converted once per estimate (a new one comes
-        with each accepted measurement, 2 Hz, and the snapshots come faster)."""
-        if self._beacon_of is not None and self._beacon_of[0] is est:
-            return self._beacon_of[1]
+        """A beacon's estimate, its ellipse and lat/lon; converted once per estimate (a new one
+        comes with each accepted measurement, 2 Hz a beacon, and the snapshots come faster)."""
+        done = self._beacon_of.get(beacon_id)
+        if done is not None and done[0] is est:
+            return done[1]
         cov = np.asarray(est.cov, dtype=float)
         finite = bool(np.all(np.isfinite(cov)))
         ring = sigma_ellipse_ne(est.north_m, est.east_m, cov) if finite else None
@@ -203,7 +204,23 @@ class Snapshotter:
             "alternative_ne": None if est.alternative_ne is None else [float(x) for x in est.alternative_ne],
             "rejected": est.rejected, "t_s": _finite(est.time_s, 3),
         }
-        self._beacon_of = (est, out)
+        self._beacon_of[beacon_id] = (est, out)
+        return out
+
+    def _beacons(self, t: float) -> list[dict[str, Any]]:
+        """Every beacon with an estimate, by id: the estimate (:meth:`_beacon`) and where its
+        search stands: ``localized`` and ``localized_at_s`` (mission time), ``silent`` (given up
+        as silent for ``beacon.silence_timeout_s``), ``focus`` (the beacon being planned for)."""
+        s = self.m.search
+        out = []
+        for st in s.states(t):
+            if st.estimate is None:
+                continue
+            # one beacon: the mission's own verdict (MultiSearch marks only several beacons)
+            at = self.m.localized_at if s.single else st.localized_at_s
+            out.append({**self._beacon(st.beacon_id, st.estimate), "localized": at is not None,
+                        "localized_at_s": _finite(at, 2), "silent": st.silent and at is None,
+                        "focus": st.beacon_id == s.focus_id})
         return out
 
     def _density_dict(self, t: float) -> dict[str, Any] | None:
@@ -263,7 +280,6 @@ class Snapshotter:
         m = self.m
         t = m.now()
         sup = m.sup
-        est = m.search.estimate
         setpoint, plan = self._setpoint_and_plan(t)
         start = sup.search_start_s
         self.taken += 1
@@ -281,7 +297,7 @@ class Snapshotter:
             "path": self._path_points(),
             "setpoint": setpoint,
             "plan": plan,
-            "beacons": [] if est is None else [self._beacon(0, est)],
+            "beacons": self._beacons(t),
             "trail": self._trail_points(),
             "density": self._density_dict(t),
             "link": self._link(t),
