@@ -46,8 +46,19 @@ def test_no_autopilot_says_what_the_link_saw(tmp_path: Path) -> None:
         cfg = replace_path(cfg, key, value)
     res = asyncio.run(Mission(cfg, log_dir=tmp_path / "m").run())
     assert not res.localized
-    assert res.reason.startswith("no autopilot HEARTBEAT within 1 s; tcp:127.0.0.1:1: "), res.reason
-    assert "nothing received" in res.reason
+    assert res.reason.startswith("no autopilot HEARTBEAT on tcp:127.0.0.1:1 within 1 s; "), res.reason
+    assert "Connect call failed" in res.reason  # the transport's error: nobody listens on port 1
+    assert "nothing received: check that the autopilot is on" in res.reason
+
+
+def test_no_autopilot_on_udp_names_the_url_and_what_to_check(tmp_path: Path) -> None:
+    cfg = load_config(Path("configs/px4.yaml"))
+    for key, value in (("link.url", "udpin://127.0.0.1:0"), ("link.connect_timeout_s", 0.5),
+                       ("mission.log_dir", str(tmp_path))):
+        cfg = replace_path(cfg, key, value)
+    res = asyncio.run(Mission(cfg, log_dir=tmp_path / "m").run())
+    assert res.reason.startswith("no autopilot HEARTBEAT on udpin://127.0.0.1:0 within 0.5 s; nothing "
+                                 "received: check that the autopilot is on"), res.reason
 
 
 def test_a_mission_that_flew_nothing_writes_no_empty_plot(tmp_path: Path) -> None:

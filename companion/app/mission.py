@@ -414,7 +414,7 @@ class Mission:
             await link.wait_link_up(lc.connect_timeout_s)
         except LinkLost:
             why = self.observe.why_silent(link)
-            self._reason = f"no autopilot HEARTBEAT within {lc.connect_timeout_s:g} s{why}"
+            self._reason = f"no autopilot HEARTBEAT on {lc.url} within {lc.connect_timeout_s:g} s{why}"
             self.sup.abort(self.now(), "no autopilot")
             return
         flavour = None if lc.flavour == "auto" else lc.flavour

@@ -140,12 +140,11 @@ class Observer:
 
     def why_silent(self, link: Link) -> str:
         """What the link saw instead of an autopilot HEARTBEAT, for the reason of an abort."""
-        m = self.m
         ep = link.endpoint
         parts = []
         error = getattr(link.transport, "last_error", None)
         if error:
-            parts.append(f"{m.cfg.link.url}: {error}")
+            parts.append(str(error))
         sig = ep.signing_stats
         refused = 0
         if sig is not None:
@@ -157,7 +156,8 @@ class Observer:
         if frames:
             parts.append(f"{frames} frames received, no HEARTBEAT of system {ep.target_system}'s autopilot")
         elif not refused:
-            parts.append("nothing received")
+            parts.append("nothing received: check that the autopilot is on and sends MAVLink to this "
+                         "address and port (link.url, --url; a serial port's baud rate)")
         return "; " + "; ".join(parts)
 
     def frame_origin(self, ap: Autopilot) -> tuple[float, float, float] | None:

@@ -2,7 +2,9 @@
 
 ``udpin:HOST:PORT`` (``udp:`` too), ``udpout:HOST:PORT``, ``tcp:HOST:PORT``, ``tcpin:HOST:PORT``,
 ``serial:DEVICE:BAUD``, ``DEVICE,BAUD`` or ``DEVICE`` (57600 baud). IPv6 hosts go in brackets:
-``udpin:[::]:14540``. What each kind does on the wire is :mod:`companion.mavlink.transport`'s.
+``udpin:[::]:14540``. MAVSDK's forms are accepted as the same: ``udpin://HOST:PORT``,
+``udpout://``, ``tcpout://`` (= ``tcp:``), ``tcpin://``, ``serial:///dev/ttyACM0:57600``.
+What each kind does on the wire is :mod:`companion.mavlink.transport`'s.
 It lives with the configuration so that the config can be validated without the I/O layer.
 """
 
@@ -16,7 +18,7 @@ from companion.errors import InputError
 Kind = Literal["udpin", "udpout", "tcp", "tcpin", "serial"]
 DEFAULT_BAUD = 57600
 _SCHEMES: dict[str, Kind] = {
-    "udp": "udpin", "udpin": "udpin", "udpout": "udpout", "tcp": "tcp", "tcpin": "tcpin",
+    "udp": "udpin", "udpin": "udpin", "udpout": "udpout", "tcp": "tcp", "tcpout": "tcp", "tcpin": "tcpin",
     "serial": "serial",
 }  # fmt: skip
 
@@ -65,6 +67,8 @@ def parse_url(url: str) -> TransportSpec:
         raise InputError("empty connection string")
     scheme, sep, rest = url.partition(":")
     kind = _SCHEMES.get(scheme.lower()) if sep else None
+    if kind is not None and rest.startswith("//"):
+        rest = rest[2:]  # MAVSDK's scheme://address
     if kind == "serial":
         device, sep2, baud = rest.rpartition(":")
         if not sep2:

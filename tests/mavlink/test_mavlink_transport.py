@@ -29,6 +29,12 @@ TIMEOUT_S = wall_s(5.0)
         ("serial:/dev/serial/by-id/usb-Cube:115200",
          TransportSpec("serial", device="/dev/serial/by-id/usb-Cube", baudrate=115200)),
         (" UDPIN:127.0.0.1:1 ", TransportSpec("udpin", host="127.0.0.1", port=1)),
+        # MAVSDK's forms
+        ("udpin://0.0.0.0:14540", TransportSpec("udpin", host="0.0.0.0", port=14540)),
+        ("udpout://10.0.0.2:14550", TransportSpec("udpout", host="10.0.0.2", port=14550)),
+        ("tcpout://127.0.0.1:5760", TransportSpec("tcp", host="127.0.0.1", port=5760)),
+        ("tcpin://[::]:5760", TransportSpec("tcpin", host="::", port=5760)),
+        ("serial:///dev/ttyACM0:921600", TransportSpec("serial", device="/dev/ttyACM0", baudrate=921600)),
     ],
 )  # fmt: skip
 def test_parse_url(url: str, spec: TransportSpec) -> None:
@@ -41,6 +47,7 @@ def test_parse_url(url: str, spec: TransportSpec) -> None:
         ("", "empty"),
         ("udpin:14540", "HOST:PORT"),
         ("udpin::14540", "missing host"),
+        ("udpin://:14540", "missing host"),
         ("udpout:127.0.0.1:0", "port must be in 1..65535"),
         ("tcp:host:70000", "port must be in"),
         ("tcp:host:abc", "port must be a number"),
