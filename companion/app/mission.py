@@ -46,6 +46,7 @@ from companion.app.phases import Outcomes, Phases
 from companion.app.recorder import JsonlLog, TlogWriter
 from companion.app.replanner import Replanner
 from companion.app.result import Causes, MissionCounters, MissionResult, Status
+from companion.app.series import ThinnedSeries
 from companion.app.setpoints import Commanded
 from companion.app.supervisor import (
     Event,
@@ -130,9 +131,11 @@ class Mission:
         self.last_meas_t: float | None = None
         self._streaming = False  # what the stream last did (the heartbeat's health gate)
         self._last_stream_tick: float | None = None
-        self._path: list[tuple[float, float, float]] = []
-        self._estimates: list[tuple[float, float, float, float]] = []
-        self._beacon_estimates: dict[int, list[tuple[float, float, float, float]]] = {}
+        # for the plot, the exports and the page, bounded (thinned evenly when full): (t, n, e)
+        self._path: ThinnedSeries[tuple[float, float, float]] = ThinnedSeries()
+        # (t, n, e, sigma) of the lowest id's estimates, and of every beacon's
+        self._estimates: ThinnedSeries[tuple[float, float, float, float]] = ThinnedSeries()
+        self._beacon_estimates: dict[int, ThinnedSeries[tuple[float, float, float, float]]] = {}
         self._warned = 0  # the search's warnings logged so far
         self.origin: tuple[float, float, float] | None = None
         self._reason = ""
@@ -329,7 +332,7 @@ class Mission:
         est = out.estimate
         if est is not None:
             row = (t, est.north_m, est.east_m, est.sigma_m)
-            self._beacon_estimates.setdefault(m.beacon_id, []).append(row)
+            self._beacon_estimates.setdefault(m.beacon_id, ThinnedSeries()).append(row)
             if self.search.single or m.beacon_id == self.search.primary_id:
                 self._estimates.append(row)
             self.event("estimate", north_m=est.north_m, east_m=est.east_m, sigma_m=est.sigma_m,

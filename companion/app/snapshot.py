@@ -108,9 +108,9 @@ class Snapshotter:
         self.m = mission
         self.density_period_s = density_period_s
         self._path: list[list[float]] = []  # (north, east) rounded to cm
-        self._path_seen = 0
+        self._path_seen = (-1, 0)  # (generation, rows) of the mission's series converted
         self._trail: list[list[float]] = []
-        self._trail_seen = 0
+        self._trail_seen = (-1, 0)
         self._density: dict[str, Any] | None = None
         self._density_t: float | None = None
         self._density_n = -1
@@ -131,17 +131,23 @@ class Snapshotter:
                               for o in a.obstacles]}
 
     def _path_points(self) -> list[list[float]]:
-        src = self.m._path  # appended by the mission at 2 Hz, never rewritten
-        for _t, n, e in src[self._path_seen:]:
+        src = self.m._path  # appended by the mission at 2 Hz; rewritten only when it thins
+        gen, seen = self._path_seen
+        if gen != src.generation:
+            self._path, seen = [], 0
+        for _t, n, e in src.kept[seen:]:
             self._path.append([round(n, 2), round(e, 2)])
-        self._path_seen = len(src)
+        self._path_seen = (src.generation, len(src.kept))
         return _thin(self._path, MAX_PATH_POINTS)
 
     def _trail_points(self) -> list[list[float]]:
         src = self.m._estimates
-        for _t, n, e, _s in src[self._trail_seen:]:
+        gen, seen = self._trail_seen
+        if gen != src.generation:
+            self._trail, seen = [], 0
+        for _t, n, e, _s in src.kept[seen:]:
             self._trail.append([round(n, 3), round(e, 3)])
-        self._trail_seen = len(src)
+        self._trail_seen = (src.generation, len(src.kept))
         return _thin(self._trail, MAX_TRAIL_POINTS)
 
     def _vehicle(self) -> dict[str, Any] | None:

@@ -45,7 +45,8 @@ floats pymavlink unpacked, 1.04 MiB when full; LOCAL_POSITION_NED is asked for a
 arrive, so it fills in ~4 minutes and about half of it comes in these two minutes), the density
 history (600 estimates), the Bernstein elevation matrices (an lru_cache) for each new order
 until the density's order reaches ``density.max_order``; then the mission's path and estimate
-lists for the plot, which grow for ever at ~30 KiB/min (docs/long_missions.md). Expected from
+lists for the plot, which grow at ~30 KiB/min until each holds 2048 rows (~17 minutes;
+``companion.app.series.ThinnedSeries``, docs/long_missions.md). Expected from
 those: about 0.75-0.9 MiB.
 
 1.5 MiB is 1.6 times the largest measurement. The ~0.6 MiB left over in 2 minutes (~11 000
