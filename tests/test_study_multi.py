@@ -106,3 +106,16 @@ def test_cli_multi_dry_run_and_refusals(tmp_path: Path, capsys: pytest.CaptureFi
     assert "--beacons" in capsys.readouterr().err
     assert cli.main(["study", "paper", "--beacons", "3", "--dry-run", "--out", str(tmp_path)]) == 2
     assert "multi study only" in capsys.readouterr().err
+
+
+def test_a_multi_run_command_names_every_target(tmp_path: Path) -> None:
+    from companion.study.engine import row_commands, sim_command
+
+    study = load_study("multi").with_(runs=1)
+    run = next(r for r in study.run_list() if r.row == "joint")
+    cmd = sim_command(run, study.run_config(run), row_commands(study, tmp_path)["joint"])
+    targets = [run.target_ne_m, *run.more_targets_ne_m]
+    assert len(targets) == 3
+    assert cmd.count("--target=") == 3
+    for n, e in targets:
+        assert f"--target={n!r},{e!r}" in cmd

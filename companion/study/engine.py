@@ -152,9 +152,9 @@ def sim_command(run: Run, cfg: Config, config_and_flags: tuple[str, str]) -> str
     path, flags = config_and_flags
     if not path:
         return ""
-    n, e = run.target_ne_m
+    targets = "".join(f" --target={n!r},{e!r}" for n, e in (run.target_ne_m, *run.more_targets_ne_m))
     sets = "".join(f" --set {k}={_yaml_value(v)}" for k, v in run.sets)
-    return (f"companion sim --config {path} --target={n!r},{e!r} --sigma {cfg.measurement.sigma_m!r} "
+    return (f"companion sim --config {path}{targets} --sigma {cfg.measurement.sigma_m!r} "
             f"--seed {run.sim_seed}{flags}{sets}")
 
 
