@@ -101,6 +101,8 @@ class Beacon:
             self._next_t = now_s + self._interval_s
         if any(w.contains(now_s) for w in cfg.dropouts):
             return
+        if any(i == self.beacon_id and now_s >= t for i, t in cfg.silent_after_s):
+            return  # a dead battery: this beacon is silent for good
         true_r = self.slant_range_m(vehicle_pos_ned_m)
         outlier = cfg.outlier_prob > 0.0 and bool(self._rng.random() < cfg.outlier_prob)
         noise = float(self._rng.normal(0.0, cfg.sigma)) if cfg.sigma > 0 else 0.0

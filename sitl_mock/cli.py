@@ -43,6 +43,16 @@ def _window(text: str) -> Window:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _silent_after(text: str) -> tuple[int, float]:
+    i, sep, t = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        return int(i), float(t)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected ID:SECONDS (e.g. 1:30), got {text!r}") from None
+
+
 def _mode_change(text: str) -> tuple[float, str]:
     t, sep, mode = text.partition(":")
     try:
@@ -147,6 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--distance-sensor-id", type=int, default=1)
     p.add_argument("--beacon-dropout", type=_window, action="append", default=[],
                    metavar="T0:T1")
+    p.add_argument("--beacon-silent-after", type=_silent_after, action="append", default=[],
+                   metavar="ID:T", help="beacon ID sends nothing from T s on (a dead battery)")
     p.add_argument("--beacon-outliers", type=float, default=0.0, metavar="P")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--speedup", type=float, default=1.0)
@@ -214,6 +226,7 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
                               rss_n=args.rss_n, distance_sensor_id=args.distance_sensor_id,
                               send_heartbeat=args.beacon_heartbeat,
                               dropouts=tuple(args.beacon_dropout),
+                              silent_after_s=tuple(args.beacon_silent_after),
                               outlier_prob=args.beacon_outliers,
                               shadowing_db=args.shadowing_db, shadowing_m=args.shadowing_m)
     wn, we, wd = _floats(args.wind, 3, "--wind")

@@ -50,7 +50,8 @@ class BeaconConfig:
     rss_n: float = 2.0  # path-loss exponent
     distance_sensor_id: int = 1
     send_heartbeat: bool = False  # the recorded beacon sends none
-    dropouts: tuple[Window, ...] = ()
+    dropouts: tuple[Window, ...] = ()  # every beacon silent in these windows
+    silent_after_s: tuple[tuple[int, float], ...] = ()  # (beacon id, T): that beacon silent from T on
     outlier_prob: float = 0.0
     outlier_min: float = 10.0  # range: metres added; rss: dB removed
     outlier_max: float = 50.0
@@ -70,6 +71,9 @@ class BeaconConfig:
             raise ValueError("beacon shadowing_db must be >= 0")
         if not self.shadowing_m > 0.0:
             raise ValueError("beacon shadowing_m must be > 0")
+        for i, t in self.silent_after_s:
+            if not 0 <= i <= 9 or not math.isfinite(t) or t < 0.0:
+                raise ValueError(f"silent after: beacon id 0..9 and a time >= 0 s, got {i}:{t}")
 
     @property
     def effective_name(self) -> str:

@@ -91,6 +91,26 @@ def test_dropouts_and_outliers() -> None:
     assert all(abs(s.value - s.true_range_m) < 0.6 for s in samples if not s.outlier)
 
 
+def test_a_beacon_silent_after_a_time_sends_nothing_more_and_the_others_go_on() -> None:
+    cfg = MockConfig(flavour=Flavour.PX4, seed=5, target_ned_m=(0.0, 10.0),
+                     more_targets_ned_m=((10.0, 0.0), (-10.0, 0.0)),
+                     beacon=BeaconConfig(sigma=0.1, silent_after_s=((1, 12.0),)))
+    sim = Simulation(cfg)
+    sim.advance(30.0)
+    assert sim.beacon is not None
+    b1, b2 = sim.more_beacons
+    assert b1.beacon_id == 1 and b1.samples and max(s.t_s for s in b1.samples) < 12.0
+    assert len(b1.samples) == pytest.approx(2 * 12, abs=2)
+    for b in (sim.beacon, b2):
+        assert len(b.samples) == pytest.approx(2 * 30, abs=2) and max(s.t_s for s in b.samples) > 29.0
+
+
+@pytest.mark.parametrize("bad", [((10, 5.0),), ((1, -1.0),), ((1, math.inf),)])
+def test_silent_after_refuses_a_bad_id_or_time(bad: tuple[tuple[int, float], ...]) -> None:
+    with pytest.raises(ValueError, match="silent after"):
+        BeaconConfig(silent_after_s=bad)
+
+
 def test_same_seed_same_bytes_different_seed_different_noise() -> None:
     def run(seed: int) -> list[bytes]:
         sim = Simulation(MockConfig(flavour=Flavour.PX4, seed=seed, pos_noise_m=0.5))

@@ -95,6 +95,8 @@ def test_cli_duration_exits_by_itself(tmp_path: Path) -> None:
     ["--connect", "udpin:127.0.0.1:0", "--target", "1,2,3"],
     ["--connect", "udpin:127.0.0.1:0", "--loss", "1.5"],
     ["--connect", "udpin:127.0.0.1:0", "--beacon-dropout", "5:2"],
+    ["--connect", "udpin:127.0.0.1:0", "--beacon-silent-after", "1"],
+    ["--connect", "udpin:127.0.0.1:0", "--beacon-silent-after", "12:5"],
     ["--connect", "udpin:127.0.0.1:0", "--pilot-mode-change", "3:NOSUCHMODE"],
     ["--connect", "udpin:127.0.0.1:0", "--param", "NOT_A_PARAM=1"],
 ])
