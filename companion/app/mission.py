@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import logging
 import math
 import time
@@ -45,7 +44,7 @@ from companion.app.observer import Observer
 from companion.app.phases import Outcomes, Phases
 from companion.app.recorder import JsonlLog, TlogWriter
 from companion.app.replanner import Replanner
-from companion.app.result import Causes, MissionCounters, MissionResult, Status
+from companion.app.result import Causes, MissionCounters, MissionResult, Status, result_of
 from companion.app.series import ThinnedSeries
 from companion.app.setpoints import Commanded
 from companion.app.supervisor import (
@@ -217,7 +216,7 @@ class Mission:
             self.sup.release()
             self._streaming = False
             tlog.close()
-        result = self._result(endpoint)
+        result = result_of(self, endpoint)
         self.event("result", localized=result.localized, time_to_localize_s=result.time_to_localize_s,
                    reason=result.reason, counters=vars(self.counters))
         self._jlog.close()
@@ -484,53 +483,6 @@ class Mission:
 
         lat, lon, _ = pymap3d.ned2geodetic(north_m, east_m, 0.0, *self.origin)
         return float(lat), float(lon)
-
-    # ------------------------------------------------------------------ result
-
-    def _result(self, endpoint: Endpoint) -> MissionResult:
-        est = self.search.estimate
-        localized = self.localized_at is not None
-        start = self.sup.search_start_s
-        tt = None
-        if start is not None and self.localized_at is not None:
-            tt = self.localized_at - start
-        st, signing = endpoint.stats, endpoint.signing_stats
-        self.counters.setpoints_clamped = self.commanded.clamped
-        self.counters.setpoints_replaced = self.commanded.replaced
-        if not self.search.single:  # the one-beacon fields are the lowest id's
-            est = self.search.beacons[self.search.primary_id].estimate
-        return MissionResult(
-            localized=localized, time_to_localize_s=tt, estimate=est, origin_lla=self.origin,
-            flavour=None if self.ap is None else self.ap.flavour.value, final_state=self.sup.state.value,
-            reason=self._reason or ("localized" if localized else ""), log_dir=self.log_dir,
-            counters=self.counters, transitions=list(self.sup.history), path=list(self._path),
-            estimates=list(self._estimates), solve_times_s=list(self.replanner.solve_times_s),
-            endpoint_stats={"frames": st.frames, "bad_frames": st.bad_frames,
-                            "unknown_frames": st.unknown_frames, "invalid_values": st.invalid_values,
-                            "duplicate_measurements": st.duplicate_measurements,
-                            "unknown_beacon_ids": st.unknown_beacon_ids,
-                            "sent_frames": st.sent_frames,
-                            "signing": None if signing is None else dataclasses.asdict(signing)},
-            stopped_by=self.stop_request, causes=self.causes.chain(), beacons=self._beacon_results(),
-            beacon_estimates={i: list(v) for i, v in self._beacon_estimates.items()},
-            beacon_fixes=[(b.beacon_id, b.estimate, b.localized_at_s is not None or
-                           (self.search.single and localized)) for b in self.search.states()])
-
-    def _beacon_results(self) -> list[dict[str, Any]]:
-        """Each beacon's outcome for report.json (``beacons``)."""
-        start = self.sup.search_start_s
-        out = []
-        for st in self.search.states(self.now()):
-            est = st.estimate
-            lat, lon = (None, None) if est is None else self.latlon(est.north_m, est.east_m)
-            at = self.localized_at if self.search.single else st.localized_at_s  # one beacon: the mission's
-            out.append({
-                "id": st.beacon_id, "localized": at is not None,
-                "time_to_localize_s": None if at is None or start is None else at - start,
-                "estimate": None if est is None else {"north_m": est.north_m, "east_m": est.east_m,
-                                                      "lat": lat, "lon": lon, "sigma_m": est.sigma_m},
-                "silent": st.silent and at is None})
-        return out
 
 
 def _uncancel() -> None:

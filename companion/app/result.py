@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from companion.app.supervisor import Transition
 from companion.estimation import Estimate
+
+if TYPE_CHECKING:
+    from companion.app.mission import Mission
+    from companion.mavlink.endpoint import Endpoint
 
 
 @dataclass
@@ -115,3 +120,50 @@ class Causes:
 
     def chain(self) -> list[dict[str, Any]]:
         return [{"time_s": round(t, 3), "cause": text} for t, text in self.items]
+
+
+def result_of(m: Mission, endpoint: Endpoint) -> MissionResult:
+    """What mission ``m`` gives at its end (read from the mission; ``endpoint`` its link's)."""
+    est = m.search.estimate
+    localized = m.localized_at is not None
+    start = m.sup.search_start_s
+    tt = None
+    if start is not None and m.localized_at is not None:
+        tt = m.localized_at - start
+    st, signing = endpoint.stats, endpoint.signing_stats
+    m.counters.setpoints_clamped = m.commanded.clamped
+    m.counters.setpoints_replaced = m.commanded.replaced
+    if not m.search.single:  # the one-beacon fields are the lowest id's
+        est = m.search.beacons[m.search.primary_id].estimate
+    return MissionResult(
+        localized=localized, time_to_localize_s=tt, estimate=est, origin_lla=m.origin,
+        flavour=None if m.ap is None else m.ap.flavour.value, final_state=m.sup.state.value,
+        reason=m._reason or ("localized" if localized else ""), log_dir=m.log_dir,
+        counters=m.counters, transitions=list(m.sup.history), path=list(m._path),
+        estimates=list(m._estimates), solve_times_s=list(m.replanner.solve_times_s),
+        endpoint_stats={"frames": st.frames, "bad_frames": st.bad_frames,
+                        "unknown_frames": st.unknown_frames, "invalid_values": st.invalid_values,
+                        "duplicate_measurements": st.duplicate_measurements,
+                        "unknown_beacon_ids": st.unknown_beacon_ids,
+                        "sent_frames": st.sent_frames,
+                        "signing": None if signing is None else dataclasses.asdict(signing)},
+        stopped_by=m.stop_request, causes=m.causes.chain(), beacons=beacon_results(m),
+        beacon_estimates={i: list(v) for i, v in m._beacon_estimates.items()},
+        beacon_fixes=[(b.beacon_id, b.estimate, b.localized_at_s is not None or
+                       (m.search.single and localized)) for b in m.search.states()])
+
+def beacon_results(m: Mission) -> list[dict[str, Any]]:
+    """Each beacon's outcome for report.json (``beacons``)."""
+    start = m.sup.search_start_s
+    out = []
+    for st in m.search.states(m.now()):
+        est = st.estimate
+        lat, lon = (None, None) if est is None else m.latlon(est.north_m, est.east_m)
+        at = m.localized_at if m.search.single else st.localized_at_s  # one beacon: the mission's
+        out.append({
+            "id": st.beacon_id, "localized": at is not None,
+            "time_to_localize_s": None if at is None or start is None else at - start,
+            "estimate": None if est is None else {"north_m": est.north_m, "east_m": est.east_m,
+                                                  "lat": lat, "lon": lon, "sigma_m": est.sigma_m},
+            "silent": st.silent and at is None})
+    return out
