@@ -39,26 +39,21 @@ def test_set_of_an_unknown_key_lists_the_known_ones() -> None:
         replace_path(cfg, "planner.ordr", 8)
 
 
-def test_no_autopilot_says_what_the_link_saw(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("url", "timeout_s", "seen"), [
+    # nobody listens on port 1: the transport's error, then what to check
+    ("tcp:127.0.0.1:1", 1.0, "1 s; Connect call failed ('127.0.0.1', 1); nothing received: check that "
+                             "the autopilot is on"),
+    ("udpin://127.0.0.1:0", 0.5, "0.5 s; nothing received: check that the autopilot is on"),
+])
+def test_no_autopilot_names_the_url_what_the_link_saw_and_what_to_check(
+        tmp_path: Path, url: str, timeout_s: float, seen: str) -> None:
     cfg = load_config(Path("configs/px4.yaml"))
-    for key, value in (("link.url", "tcp:127.0.0.1:1"), ("link.connect_timeout_s", 1.0),
+    for key, value in (("link.url", url), ("link.connect_timeout_s", timeout_s),
                        ("mission.log_dir", str(tmp_path))):
         cfg = replace_path(cfg, key, value)
     res = asyncio.run(Mission(cfg, log_dir=tmp_path / "m").run())
     assert not res.localized
-    assert res.reason.startswith("no autopilot HEARTBEAT on tcp:127.0.0.1:1 within 1 s; "), res.reason
-    assert "Connect call failed" in res.reason  # the transport's error: nobody listens on port 1
-    assert "nothing received: check that the autopilot is on" in res.reason
-
-
-def test_no_autopilot_on_udp_names_the_url_and_what_to_check(tmp_path: Path) -> None:
-    cfg = load_config(Path("configs/px4.yaml"))
-    for key, value in (("link.url", "udpin://127.0.0.1:0"), ("link.connect_timeout_s", 0.5),
-                       ("mission.log_dir", str(tmp_path))):
-        cfg = replace_path(cfg, key, value)
-    res = asyncio.run(Mission(cfg, log_dir=tmp_path / "m").run())
-    assert res.reason.startswith("no autopilot HEARTBEAT on udpin://127.0.0.1:0 within 0.5 s; nothing "
-                                 "received: check that the autopilot is on"), res.reason
+    assert res.reason.startswith(f"no autopilot HEARTBEAT on {url} within {seen}"), res.reason
 
 
 def test_a_mission_that_flew_nothing_writes_no_empty_plot(tmp_path: Path) -> None:
