@@ -6,6 +6,7 @@ true target or the estimate is outside the search area.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import logging
 from collections.abc import Iterator
@@ -48,6 +49,17 @@ def test_the_status_line_fits_the_terminal(monkeypatch: pytest.MonkeyPatch) -> N
     monkeypatch.setenv("COLUMNS", "300")
     line(status())
     assert not out.getvalue().split("\x1b[2K")[-1].endswith("…")
+
+
+def test_the_status_line_of_several_beacons_says_how_many_are_found_and_whose_estimate_it_is() -> None:
+    out = io.StringIO()
+    s = status()
+    StatusLine(stream=out, tty=False)(dataclasses.replace(s, beacon_id=2, beacons=3, beacons_localized=1))
+    line = out.getvalue()
+    assert "found 1/3  estimate of 2 ( -24.9,   15.1) m" in line
+    out = io.StringIO()
+    StatusLine(stream=out, tty=False)(s)  # one beacon: as before
+    assert "found" not in out.getvalue() and "estimate ( -24.9" in out.getvalue()
 
 
 def test_a_log_record_is_printed_on_its_own_line_above_the_status_line(

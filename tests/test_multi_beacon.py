@@ -158,3 +158,21 @@ def test_three_beacons_closed_loop(mode: str) -> None:
     assert res.all_localized
     assert res.max_error_m < cfg.termination.radius_m
     assert res.first_s is not None and res.first_s < res.time_s
+
+
+def test_the_reason_names_the_beacons_given_up_as_silent(tmp_path: Path) -> None:
+    from fake_mission import CONFIGS, fly_a_circle, make_mission
+
+    from companion.app.result import _localized_reason
+
+    cfg = replace_path(load_config(CONFIGS / "default.yaml"), "beacon.ids", [0, 1, 2])
+    mission, clock = make_mission(tmp_path, cfg)
+    fly_a_circle(mission, clock, seed=5, targets=((-12.0, 7.0), (9.0, -10.0), (3.0, 20.0)))
+    for i in (0, 2):
+        e = mission.search.beacons[i].estimate
+        assert e is not None
+        mission.search.is_localized(np.array([e.north_m, e.east_m]))
+    assert _localized_reason(mission) == ("localized 2 of 3 beacons; not localized (silent for more "
+                                          f"than {cfg.beacon.silence_timeout_s:g} s): beacon 1")
+    one, _clock = make_mission(tmp_path / "one")
+    assert _localized_reason(one) == "localized"

@@ -495,3 +495,4 @@ def test_a_failing_snapshot_is_logged_and_the_server_goes_on(tmp_path: Path,
     status, alive = run(go())
     assert status == 500 and alive
     assert "web: snapshot failed" in caplog.text and "a bug in the snapshot" in caplog.text
+

@@ -408,7 +408,10 @@ class Mission:
                       search_s=None if start is None else self.now() - start,
                       estimate_ne_m=None if est is None else (est.north_m, est.east_m),
                       sigma_m=None if est is None else est.sigma_m, distance_to_estimate_m=dist,
-                      measurements=self.counters.accepted)
+                      measurements=self.counters.accepted,
+                      **({} if self.search.single else {
+                          "beacon_id": self.search.focus_id, "beacons": len(self.search.beacons),
+                          "beacons_localized": len(self.search.localized_at)}))
 
     async def _supervise(self, link: Link) -> None:
         lc = self.cfg.link

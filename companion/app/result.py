@@ -47,6 +47,11 @@ class Status:
     sigma_m: float | None
     distance_to_estimate_m: float | None
     measurements: int
+    # several beacons: the one the estimate is of (the one being flown to), and how many of how
+    # many are localized; None with one beacon
+    beacon_id: int | None = None
+    beacons_localized: int | None = None
+    beacons: int | None = None
 
 
 @dataclass
@@ -138,7 +143,7 @@ def result_of(m: Mission, endpoint: Endpoint) -> MissionResult:
     return MissionResult(
         localized=localized, time_to_localize_s=tt, estimate=est, origin_lla=m.origin,
         flavour=None if m.ap is None else m.ap.flavour.value, final_state=m.sup.state.value,
-        reason=m._reason or ("localized" if localized else ""), log_dir=m.log_dir,
+        reason=m._reason or (_localized_reason(m) if localized else ""), log_dir=m.log_dir,
         counters=m.counters, transitions=list(m.sup.history), path=list(m._path),
         estimates=list(m._estimates), solve_times_s=list(m.replanner.solve_times_s),
         endpoint_stats={"frames": st.frames, "bad_frames": st.bad_frames,
@@ -167,3 +172,14 @@ def beacon_results(m: Mission) -> list[dict[str, Any]]:
                                                   "lat": lat, "lon": lon, "sigma_m": est.sigma_m},
             "silent": st.silent and at is None})
     return out
+
+
+def _localized_reason(m: Mission) -> str:
+    """"localized"; with several beacons, the ones given up as silent named."""
+    left = [] if m.search.single else m.search.unlocalized()
+    if not left:
+        return "localized"
+    n = len(m.search.beacons)
+    ids = ", ".join(str(i) for i in sorted(left))
+    return (f"localized {n - len(left)} of {n} beacons; not localized (silent for more than "
+            f"{m.cfg.beacon.silence_timeout_s:g} s): beacon {ids}")

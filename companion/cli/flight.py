@@ -112,7 +112,9 @@ class StatusLine:
         sig = "-" if s.sigma_m is None else f"{s.sigma_m:6.2f} m"
         dist = "-" if s.distance_to_estimate_m is None else f"{s.distance_to_estimate_m:5.1f} m"
         search = "" if s.search_s is None else f" (search from {s.elapsed_s - s.search_s:.1f} s)"
-        line = (f"{s.state:<13} t {s.elapsed_s:6.1f} s{search}  estimate {est}  1-sigma {sig}  "
+        of = "" if s.beacon_id is None else f" of {s.beacon_id}"
+        found = "" if s.beacons is None else f"  found {s.beacons_localized}/{s.beacons}"
+        line = (f"{s.state:<13} t {s.elapsed_s:6.1f} s{search}{found}  estimate{of} {est}  1-sigma {sig}  "
                 f"distance {dist}  n {s.measurements}")
         if self.tty:
             w = self.width()
