@@ -47,3 +47,24 @@ def test_two_beacons_are_each_found_and_reported(run_mission, flavor: str) -> No
     ids = {r.get("beacon") for r in run.kind("estimate")}
     assert ids == {0, 1}
     assert rep["link"]["unknown_beacon_ids"] == 0
+
+
+@pytest.mark.slow
+def test_a_beacon_silent_for_good_is_reported_with_its_last_estimate_and_the_other_is_found(
+        run_mission) -> None:
+    run: MissionRun = run_mission("px4", target=TARGETS[0], seed=4,
+                                  mock_extra=[f"--target={TARGETS[1][0]},{TARGETS[1][1]}",
+                                              "--beacon-silent-after", "1:12"],
+                                  overrides={"beacon.ids": [0, 1], "termination.max_time_s": 150.0})
+    rep = run.report
+    beacons = {b["id"]: b for b in rep["beacons"]}
+    assert beacons[0]["localized"], rep["reason"]
+    assert not beacons[1]["localized"] and beacons[1]["silent"]
+    assert beacons[1]["estimate"] is not None  # its last estimate, reported
+    assert [f["beacon"] for f in run.kind("beacon_localized")] == [0]
+    # the silent one did not keep the vehicle from finishing: it ended before t_max, saying why
+    assert rep["final_state"] == "DONE" and rep["localized"]
+    assert rep["time_to_localize_s"] < run.cfg.termination.max_time_s
+    reason = rep["reason"]
+    assert reason.startswith("localized 1 of 2 beacons; not localized (silent for more than"), reason
+    assert reason.endswith("beacon 1")
