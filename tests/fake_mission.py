@@ -52,7 +52,7 @@ def fly_a_circle(mission: Mission, clock: Clock, n: int = 60, seed: int = 3,
         a = 2 * math.pi * k / 40
         pn, pe = 15 * math.cos(a), 15 * math.sin(a)
         mission.search.add_position(TrackPoint(t, pn, pe, -ALT, -math.sin(a), math.cos(a), 0.0))
-        mission._path.append((t, pn, pe))
+        mission.path.append((t, pn, pe))
         for i, (tn, te) in enumerate(targets):
             r = math.sqrt((pn - tn) ** 2 + (pe - te) ** 2 + ALT**2) + rng.normal(0, 0.3)
             mission._on_measurement(BeaconMeasurement(system=1, component=158, received_s=clock.t,

@@ -82,7 +82,7 @@ def test_a_recorded_mission_gives_the_same_estimates_live_and_in_replay(
 
     replayed = [(e.time_s, e.north_m, e.east_m, e.sigma_m) for e in replay.estimates]
     assert len(replayed) == received - unpaired  # tests/data/README.md
-    assert m._estimates == replayed  # exact: same pairing, same estimator, same order
+    assert list(m.estimates) == replayed  # exact: same pairing, same estimator, same order
     live, fin = m.search.estimate, replay.final_estimate
     assert live is not None and fin is not None
     assert (live.north_m, live.east_m, live.sigma_m, live.n_measurements) == \

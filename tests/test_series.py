@@ -60,10 +60,10 @@ def test_a_mission_of_hours_keeps_a_bounded_path_that_spans_it_all(tmp_path: Pat
     snaps = Snapshotter(mission)
     hours = 3
     for k in range(hours * 3600 * 2):  # 2 Hz, as the position task records it
-        mission._path.append((0.5 * k, float(k % 100), 0.01 * k))
+        mission.path.append((0.5 * k, float(k % 100), 0.01 * k))
         if k % 5000 == 0:
             snaps.take()
-    path = list(mission._path)
+    path = list(mission.path)
     assert len(path) <= DEFAULT_CAPACITY + 1
     assert path[0][0] == 0.0 and path[-1][0] == 0.5 * (hours * 7200 - 1)  # the whole mission
     gaps = {round(b[0] - a[0], 6) for a, b in zip(path[:-2], path[1:-1], strict=True)}
@@ -71,4 +71,4 @@ def test_a_mission_of_hours_keeps_a_bounded_path_that_spans_it_all(tmp_path: Pat
     shown = snaps.take()["path"]
     assert len(shown) <= MAX_PATH_POINTS + 1
     assert shown[0] == [0.0, 0.0]
-    assert shown[-1] == pytest.approx([mission._path.kept[-1][1], mission._path.kept[-1][2]], abs=0.01)
+    assert shown[-1] == pytest.approx([mission.path.kept[-1][1], mission.path.kept[-1][2]], abs=0.01)

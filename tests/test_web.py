@@ -146,8 +146,8 @@ def test_snapshot_shows_the_path_estimate_ellipse_density_setpoint_and_link(tmp_
     mission.link = fake_link(clock, 1080)  # type: ignore[assignment]
     snap = assert_strict_json(snaps.take())
 
-    assert len(snap["path"]) == len(mission._path)
-    assert snap["path"][-1] == pytest.approx(list(mission._path[-1][1:]), abs=0.01)
+    assert len(snap["path"]) == len(mission.path)
+    assert snap["path"][-1] == pytest.approx(list(mission.path[-1][1:]), abs=0.01)
     est = mission.search.estimate
     assert est is not None
     (b,) = snap["beacons"]
@@ -245,7 +245,7 @@ def test_snapshot_keeps_the_density_for_a_second(tmp_path: Path) -> None:
 
 def test_snapshot_thins_a_long_path_and_keeps_the_newest_point(tmp_path: Path) -> None:
     mission, _clock = make_mission(tmp_path)
-    mission._path.extend((0.5 * k, math.sin(k / 50), k / 100) for k in range(5001))
+    mission.path.extend((0.5 * k, math.sin(k / 50), k / 100) for k in range(5001))
     path = Snapshotter(mission).take()["path"]
     assert len(path) <= 2001
     assert path[-1] == [round(math.sin(5000 / 50), 2), 50.0]

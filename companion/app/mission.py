@@ -128,16 +128,16 @@ class Mission:
         self.engaged_once = False
         self.localized_at: float | None = None
         self.last_meas_t: float | None = None
-        self._streaming = False  # what the stream last did (the heartbeat's health gate)
+        self.streaming = False  # what the stream last did (the heartbeat's health gate)
         self._last_stream_tick: float | None = None
         # for the plot, the exports and the page, bounded (thinned evenly when full): (t, n, e)
-        self._path: ThinnedSeries[tuple[float, float, float]] = ThinnedSeries()
+        self.path: ThinnedSeries[tuple[float, float, float]] = ThinnedSeries()
         # (t, n, e, sigma) of the lowest id's estimates, and of every beacon's
-        self._estimates: ThinnedSeries[tuple[float, float, float, float]] = ThinnedSeries()
-        self._beacon_estimates: dict[int, ThinnedSeries[tuple[float, float, float, float]]] = {}
+        self.estimates: ThinnedSeries[tuple[float, float, float, float]] = ThinnedSeries()
+        self.beacon_estimates: dict[int, ThinnedSeries[tuple[float, float, float, float]]] = {}
         self._warned = 0  # the search's warnings logged so far
         self.origin: tuple[float, float, float] | None = None
-        self._reason = ""
+        self.reason = ""
         self._jlog: JsonlLog | None = None
         self._last_boot_s: float | None = None
         self.stop_request: str | None = None  # why the mission is being stopped, if it is
@@ -159,7 +159,7 @@ class Mission:
 
     def _healthy(self) -> bool:
         """Heartbeat gate: the stream is ticking when it should."""
-        if self._streaming and self._last_stream_tick is not None:
+        if self.streaming and self._last_stream_tick is not None:
             return self.now() - self._last_stream_tick < 1.0
         return True
 
@@ -209,12 +209,12 @@ class Mission:
             if not self._ended:
                 self._stopped()
         except (OSError, CompanionError) as exc:
-            self._reason = self._reason or f"{type(exc).__name__}: {exc}"
-            log.error("mission stopped: %s", self._reason)
-            self.sup.abort(self.now(), self._reason)
+            self.reason = self.reason or f"{type(exc).__name__}: {exc}"
+            log.error("mission stopped: %s", self.reason)
+            self.sup.abort(self.now(), self.reason)
         finally:
             self.sup.release()
-            self._streaming = False
+            self.streaming = False
             tlog.close()
         result = result_of(self, endpoint)
         self.event("result", localized=result.localized, time_to_localize_s=result.time_to_localize_s,
@@ -251,7 +251,7 @@ class Mission:
     def _stopped(self) -> None:
         why = self.stop_request or "cancelled"
         self.sup.release()
-        self._reason = self._reason or f"stopped ({why})"
+        self.reason = self.reason or f"stopped ({why})"
         self.sup.abort(self.now(), f"stopped ({why})")
 
     async def _stop_on_request(self, link: Link) -> None:
@@ -304,7 +304,7 @@ class Mission:
                                                     p.vn_m_s, p.ve_m_s, p.vd_m_s))
                 if t - last_path_t >= 0.5:
                     last_path_t = t
-                    self._path.append((t, p.north_m, p.east_m))
+                    self.path.append((t, p.north_m, p.east_m))
 
     async def _ingest_beacon(self, link: Link) -> None:
         with link.subscribe(BeaconMeasurement, maxsize=256) as sub:
@@ -331,9 +331,9 @@ class Mission:
         est = out.estimate
         if est is not None:
             row = (t, est.north_m, est.east_m, est.sigma_m)
-            self._beacon_estimates.setdefault(m.beacon_id, ThinnedSeries()).append(row)
+            self.beacon_estimates.setdefault(m.beacon_id, ThinnedSeries()).append(row)
             if self.search.single or m.beacon_id == self.search.primary_id:
-                self._estimates.append(row)
+                self.estimates.append(row)
             self.event("estimate", north_m=est.north_m, east_m=est.east_m, sigma_m=est.sigma_m,
                        ambiguous=est.ambiguous, n=est.n_measurements, **ids)
 
@@ -375,8 +375,8 @@ class Mission:
                 next_tick = loop.time()
                 delay = 0.0
             await asyncio.sleep(max(delay, 0.0))
-            self._streaming = self.sup.streams(self.observe.stream_facts(link))
-            if not self._streaming:
+            self.streaming = self.sup.streams(self.observe.stream_facts(link))
+            if not self.streaming:
                 continue
             self._last_stream_tick = self.now()
             sp = self.commanded.setpoint(self.now())
@@ -419,7 +419,7 @@ class Mission:
             await link.wait_link_up(lc.connect_timeout_s)
         except LinkLost:
             why = self.observe.why_silent(link)
-            self._reason = f"no autopilot HEARTBEAT on {lc.url} within {lc.connect_timeout_s:g} s{why}"
+            self.reason = f"no autopilot HEARTBEAT on {lc.url} within {lc.connect_timeout_s:g} s{why}"
             self.sup.abort(self.now(), "no autopilot")
             return
         flavour = None if lc.flavour == "auto" else lc.flavour
@@ -469,14 +469,14 @@ class Mission:
                                         f"{self.cfg.link.heartbeat_timeout_s:g} s")
         elif tr.event is Event.ENGAGE_FAILED:
             self.causes.note(tr.time_s, tr.reason)
-        if tr.new is State.DONE and not self._reason and tr.event is not Event.ACTION_DONE:
+        if tr.new is State.DONE and not self.reason and tr.event is not Event.ACTION_DONE:
             if tr.old is State.OVERRIDDEN:
                 ph = self.phases
                 rebooted = ph.lost_disarmed and self.counters.reboots > 0  # seen once positions resume
                 final = ph.lost_reason + (" (the autopilot rebooted)" if rebooted else "")
             else:
                 final = tr.reason
-            self._reason = self.causes.reason(final)
+            self.reason = self.causes.reason(final)
 
 
     def latlon(self, north_m: float, east_m: float) -> tuple[float | None, float | None]:

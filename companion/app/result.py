@@ -143,9 +143,9 @@ def result_of(m: Mission, endpoint: Endpoint) -> MissionResult:
     return MissionResult(
         localized=localized, time_to_localize_s=tt, estimate=est, origin_lla=m.origin,
         flavour=None if m.ap is None else m.ap.flavour.value, final_state=m.sup.state.value,
-        reason=m._reason or (_localized_reason(m) if localized else ""), log_dir=m.log_dir,
-        counters=m.counters, transitions=list(m.sup.history), path=list(m._path),
-        estimates=list(m._estimates), solve_times_s=list(m.replanner.solve_times_s),
+        reason=m.reason or (_localized_reason(m) if localized else ""), log_dir=m.log_dir,
+        counters=m.counters, transitions=list(m.sup.history), path=list(m.path),
+        estimates=list(m.estimates), solve_times_s=list(m.replanner.solve_times_s),
         endpoint_stats={"frames": st.frames, "bad_frames": st.bad_frames,
                         "unknown_frames": st.unknown_frames, "invalid_values": st.invalid_values,
                         "duplicate_measurements": st.duplicate_measurements,
@@ -153,7 +153,7 @@ def result_of(m: Mission, endpoint: Endpoint) -> MissionResult:
                         "sent_frames": st.sent_frames,
                         "signing": None if signing is None else dataclasses.asdict(signing)},
         stopped_by=m.stop_request, causes=m.causes.chain(), beacons=beacon_results(m),
-        beacon_estimates={i: list(v) for i, v in m._beacon_estimates.items()},
+        beacon_estimates={i: list(v) for i, v in m.beacon_estimates.items()},
         beacon_fixes=[(b.beacon_id, b.estimate, b.localized_at_s is not None or
                        (m.search.single and localized)) for b in m.search.states()])
 

@@ -107,7 +107,7 @@ class Snapshotter:
     def __init__(self, mission: Mission, *, density_period_s: float = 1.0) -> None:
         self.m = mission
         self.density_period_s = density_period_s
-        self._path: list[list[float]] = []  # (north, east) rounded to cm
+        self.path: list[list[float]] = []  # (north, east) rounded to cm
         self._path_seen = (-1, 0)  # (generation, rows) of the mission's series converted
         self._trail: list[list[float]] = []
         self._trail_seen = (-1, 0)
@@ -131,17 +131,17 @@ class Snapshotter:
                               for o in a.obstacles]}
 
     def _path_points(self) -> list[list[float]]:
-        src = self.m._path  # appended by the mission at 2 Hz; rewritten only when it thins
+        src = self.m.path  # appended by the mission at 2 Hz; rewritten only when it thins
         gen, seen = self._path_seen
         if gen != src.generation:
-            self._path, seen = [], 0
+            self.path, seen = [], 0
         for _t, n, e in src.kept[seen:]:
-            self._path.append([round(n, 2), round(e, 2)])
+            self.path.append([round(n, 2), round(e, 2)])
         self._path_seen = (src.generation, len(src.kept))
-        return _thin(self._path, MAX_PATH_POINTS)
+        return _thin(self.path, MAX_PATH_POINTS)
 
     def _trail_points(self) -> list[list[float]]:
-        src = self.m._estimates
+        src = self.m.estimates
         gen, seen = self._trail_seen
         if gen != src.generation:
             self._trail, seen = [], 0
@@ -172,7 +172,7 @@ class Snapshotter:
         p = self.m.commanded.clamp_ne(s.position_ne_m)  # what the streamer sends: inside the box
         setpoint = {"north_m": _finite(p[0], 3), "east_m": _finite(p[1], 3), "down_m": _finite(s.down_m, 3),
                     "vn_m_s": _finite(s.velocity_ne_m_s[0], 3), "ve_m_s": _finite(s.velocity_ne_m_s[1], 3),
-                    "streaming": bool(self.m._streaming)}
+                    "streaming": bool(self.m.streaming)}
         return setpoint, self._plan(traj)
 
     def _plan(self, traj: Trajectory) -> list[list[float]]:
@@ -296,7 +296,7 @@ class Snapshotter:
             "hold_cause": None if sup.cause is None else sup.cause.value,
             "search_s": None if start is None else round(t - start, 2),
             "localized": m.localized_at is not None,
-            "reason": m._reason,
+            "reason": m.reason,
             "area": self._area,
             "origin_lla": None if m.origin is None else list(m.origin),
             "vehicle": self._vehicle(),

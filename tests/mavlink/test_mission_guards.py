@@ -95,7 +95,7 @@ async def test_positions_of_another_system_never_reach_the_track(tmp_path: Path)
             task.cancel()
     last = m.track.last
     assert last is not None and (last.north_m, last.east_m) == pytest.approx((1.19, 2.0))
-    assert all(north_m < 2.0 for _, north_m, _ in m._path)
+    assert all(north_m < 2.0 for _, north_m, _ in m.path)
 
 
 def test_mission_time_is_monotonic(tmp_path: Path) -> None:
@@ -188,7 +188,7 @@ async def test_no_handover_and_no_engagement_outside_the_area(tmp_path: Path, st
         await _hand_over_outside(m, link, state)
         assert not m.streams_now() and m.commanded.current is None  # no step to the edge, nor the old hold
     assert m.sup.state is State.DONE
-    assert "outside the search area" in m._reason or state is State.WAIT_HANDOVER
+    assert "outside the search area" in m.reason or state is State.WAIT_HANDOVER
     assert not any(msg.get_type() == "COMMAND_LONG" for msg in fake.received)
 
 
