@@ -39,6 +39,16 @@ def _wait(conn: Any, mtype: str, timeout_s: float = 5.0) -> Any:
     return m
 
 
+def _wait_or_ask(conn: Any, mtype: str, msg_id: int) -> Any:
+    """``mtype``, sent once when the EKF is ready; asked for (REQUEST_MESSAGE) when that one was
+    sent before this client connected (a loaded machine connects late)."""
+    m = conn.recv_match(type=mtype, blocking=True, timeout=wall_s(2.0))
+    if m is None:
+        conn.mav.command_long_send(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0)
+        m = _wait(conn, mtype)
+    return m
+
+
 def _ned_of(origin: Any, lat_e7: int, lon_e7: int) -> tuple[float, float]:
     n, e, _ = pymap3d.geodetic2ned(lat_e7 / 1e7, lon_e7 / 1e7, origin.altitude / 1e3,
                                    origin.latitude / 1e7, origin.longitude / 1e7,
@@ -49,8 +59,8 @@ def _ned_of(origin: Any, lat_e7: int, lon_e7: int) -> tuple[float, float]:
 def test_ardupilot_home_position_is_start_from_origin_with_zero_local_xyz() -> None:
     with _link(Flavour.ARDUPILOT) as (sitl, conn):
         # both are sent once when the EKF is ready (0.5 s sim)
-        origin = _wait(conn, "GPS_GLOBAL_ORIGIN")
-        home = _wait(conn, "HOME_POSITION")
+        origin = _wait_or_ask(conn, "GPS_GLOBAL_ORIGIN", M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        home = _wait_or_ask(conn, "HOME_POSITION", M.MAVLINK_MSG_ID_HOME_POSITION)
         assert (origin.latitude, origin.longitude) == (round(46.55e7), round(7.98e7))
         assert _ned_of(origin, home.latitude, home.longitude) == pytest.approx(START, abs=0.05)
         assert (home.x, home.y, home.z) == (0.0, 0.0, 0.0)
