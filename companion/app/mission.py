@@ -429,7 +429,14 @@ class Mission:
                                      mode_confirm_timeout_s=max(5.0, 2.0 * lc.heartbeat_timeout_s))
         self.sup.step(Facts(time_s=self.now(), link_up=True))
         await self._prepare(ap)
-        await self.decide_until_done()
+        keep = asyncio.create_task(ap.keep_streams(), name="streams")
+        try:
+            await self.decide_until_done()
+        finally:
+            keep.cancel()
+            await asyncio.wait([keep])  # its end, without taking an exception of its own as ours
+            if not keep.cancelled() and keep.exception() is not None:
+                log.error("keeping the streams failed: %r", keep.exception())
 
     async def decide_until_done(self) -> None:
         """Ten times a second: gather the facts, let the supervisor decide, carry out the step."""

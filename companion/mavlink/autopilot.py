@@ -32,6 +32,7 @@ from companion.mavlink.events import (
     StatusText,
 )
 from companion.mavlink.link import Link, Subscription
+from companion.mavlink.wire import message_id
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +56,10 @@ _PX4_BY_NAME = {name: (main, 0) for main, name in PX4_MAIN_MODES.items() if main
 }
 _COPTER_BY_NAME = {name: number for number, name in COPTER_MODES.items()}
 _FORCE_ARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
+STREAM_CHECK_S = 3.0
+"""How often :meth:`Autopilot.keep_streams` looks for streams that do not arrive."""
+STREAM_BACKOFF_MAX_S = 30.0
+"""The longest wait between two requests for a stream that stays away."""
 
 
 def flavour_of(hb: Heartbeat) -> Flavour:
@@ -302,6 +307,44 @@ class Autopilot:
                 log.warning("could not set the rate of %s: %s", name, exc)
                 failures.append(f"{name}: {exc}")
         return failures
+
+    async def keep_streams(self, check_s: float = STREAM_CHECK_S) -> None:
+        """Ask again for each of :attr:`streams` that does not arrive, for as long as it runs.
+
+        A rate request can be lost with every retry (at 40 % loss each way a request and its
+        ACK get through with p = 0.36, so four attempts all fail one time in six), and a
+        rebooted autopilot forgets the rates. The stream arriving is the confirmation: every
+        ``check_s`` each stream with no frame since the last check is asked for again with one
+        SET_MESSAGE_INTERVAL (no wait for the ACK), the wait between two requests for the same
+        message doubling up to :data:`STREAM_BACKOFF_MAX_S` while it stays away (a message the
+        autopilot cannot send yet, HOME_POSITION before home is set, costs one frame a
+        half-minute).
+        """
+        ep = self.link.endpoint
+        wait = {name: check_s for name, _ in self.streams}
+        due = dict.fromkeys(wait, 0.0)
+        missing: set[str] = set()
+        seen = {name: ep.message_count(name) for name in wait}
+        elapsed = 0.0
+        while True:
+            await asyncio.sleep(check_s)
+            elapsed += check_s
+            for name, rate_hz in self.streams:
+                count = ep.message_count(name)
+                if count > seen[name]:
+                    if name in missing:
+                        log.info("%s arriving again", name)
+                        missing.discard(name)
+                    wait[name], due[name] = check_s, 0.0
+                elif elapsed >= due[name]:
+                    if name not in missing:
+                        log.warning("%s: none for %.0f s; asking for it again (every %.0f-%.0f s "
+                                    "until it comes)", name, check_s, check_s, STREAM_BACKOFF_MAX_S)
+                        missing.add(name)
+                    self.link.send(ep.set_message_interval(message_id(name), 1.0 / rate_hz))
+                    due[name] = elapsed + wait[name]
+                    wait[name] = min(2.0 * wait[name], STREAM_BACKOFF_MAX_S)
+                seen[name] = count
 
     def position_trusted(self) -> PositionTrust:
         raise NotImplementedError

@@ -164,6 +164,10 @@ class Endpoint(Decoders, Encoders):
             by_message=dict(self._by_message),
         )
 
+    def message_count(self, type_name: str) -> int:
+        """Frames of ``type_name`` (e.g. ``"LOCAL_POSITION_NED"``) received so far."""
+        return self._by_message[type_name]
+
     @property
     def signing_stats(self) -> SigningStats | None:
         """Signing counters (None when signing is off)."""

@@ -204,6 +204,36 @@ def test_ardupilot_position_trust_needs_absolute_ekf_position() -> None:
     run(body)
 
 
+def test_a_stream_that_does_not_arrive_is_asked_for_again_with_a_growing_wait() -> None:
+    """keep_streams: LOCAL_POSITION_NED arrives, so it is not asked for; GLOBAL_POSITION_INT
+    does not until it is sent, so it is asked for every check, then every 2, 4, ... checks."""
+    async def body() -> None:
+        fake = FakeAutopilot(autopilot=PX4)
+        fake.extra_outgoing.append(fake.mav.local_position_ned_encode(100, 1.0, 2.0, -3.0, 0, 0, 0))
+        check = 2 * T
+
+        def asked(msg_id: int) -> list[float]:
+            return [m.param2 for m in fake.received_of("COMMAND_LONG")
+                    if m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and int(m.param1) == msg_id]
+
+        async with connected(fake) as link:
+            ap = Px4(link, **FAST)
+            keep = asyncio.create_task(ap.keep_streams(check_s=check))
+            await asyncio.sleep(16 * check)  # requests due at checks 1, 2, 4, 8, 16 (waits 1, 2, 4, 8)
+            n = len(asked(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT))
+            assert 3 <= n <= 6, n  # a growing wait, not one a check
+            assert asked(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)[0] == 200_000.0  # 5 Hz
+            assert asked(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED) == []  # it arrives
+            fake.extra_outgoing.append(fake.mav.global_position_int_encode(100, 0, 0, 0, 0, 0, 0, 0, 0))
+            await asyncio.sleep(3 * check)
+            n = len(asked(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT))
+            await asyncio.sleep(8 * check)
+            assert len(asked(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)) == n  # it came: no more
+            keep.cancel()
+
+    run(body)
+
+
 def test_ardupilot_requests_data_streams_and_intervals() -> None:
     async def body() -> None:
         fake = FakeAutopilot(autopilot=APM)

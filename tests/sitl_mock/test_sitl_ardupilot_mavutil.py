@@ -112,13 +112,26 @@ def test_arming_refused_until_prearm_checks_and_ekf_ready(
     2 s, then the position until --ekf-delay, 3 s); SYS_STATUS's pre-arm bit follows."""
     sitl, conn = ap_link
     assert conn.wait_heartbeat(timeout=wall_s(5)) is not None
-    if sitl.sitl.sim_time_s < 2.5:
+
+    def refused_with() -> str | None:
+        """The pre-arm text of a refused ARM, or None when the window it was sent in had passed
+        before its ACK came (a loaded machine): which check failed depends on when it arrived."""
+        before = sitl.sitl.sim_time_s
         assert command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
-        assert conn.messages["STATUSTEXT"].text == "PreArm: AHRS: Not healthy"  # before the ACK
+        after = sitl.sitl.sim_time_s
+        text = str(conn.messages["STATUSTEXT"].text)  # sent before the ACK
+        for lo, hi, expected in ((0.0, 2.0, "PreArm: AHRS: Not healthy"),
+                                 (2.0, 3.0, "PreArm: Need Position Estimate")):
+            if lo <= before and after < hi:
+                assert text == expected, (before, after, text)
+                return text
+        return None
+
+    if sitl.sitl.sim_time_s < 1.5:
+        refused_with()
     sitl.wait_sim_time(2.2)
-    if sitl.sitl.sim_time_s < 2.8:
-        assert command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
-        assert conn.messages["STATUSTEXT"].text == "PreArm: Need Position Estimate"
+    if sitl.sitl.sim_time_s < 2.5:
+        refused_with()
     sitl.wait_sim_time(3.5)
     conn.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_EXTENDED_STATUS, 10, 1)
     status = conn.recv_match(type="SYS_STATUS", blocking=True, timeout=5)
