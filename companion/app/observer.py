@@ -111,8 +111,8 @@ class Observer:
             trust = ap.position_trusted()
             home, origin = link.latest(HomePosition), self.frame_origin(ap)
             f["position_ready"] = trust.ok and home is not None and origin is not None
-            f["position_wait"] = "GPS_GLOBAL_ORIGIN (the EKF origin)" if trust.ok and home is not None \
-                else "trusted position"
+            f["position_wait"] = ("GPS_GLOBAL_ORIGIN (the EKF origin)" if home is not None else
+                                  "HOME_POSITION") if trust.ok else f"trusted position ({trust.reason})"
         if st in (State.SEARCH, State.HOLD):
             mc, bc = m.cfg.mission, m.cfg.beacon
             fresh = last is not None and t - last.time_s <= POSITION_STALE_S

@@ -351,6 +351,8 @@ class Autopilot:
 
     def _fresh_local_position(self) -> PositionTrust | None:
         age = self.link.age_s(LocalPosition)
+        if math.isinf(age):
+            return PositionTrust(False, "no LOCAL_POSITION_NED received")
         if age > self.position_max_age_s:
             return PositionTrust(False, f"no LOCAL_POSITION_NED for {age:.1f} s")
         return None
