@@ -54,6 +54,20 @@ T_ref = :data:`T_REF_S`.
 - ``to_go``: w8 t_go / T_ref (w8 = w4 w1), once the fix is within reach: the seconds of flight
   the termination rule still needs after the plan (:func:`time_to_go`). A hover leaves t_go as it
   is and pays its own time; a loop pays its time and buys t_go down faster.
+
+**Joint planning for several beacons** (``build_nlp(cfg, joint_slots=N)``, N > 0; a separate
+NLP: the one-beacon NLP above is built and solved exactly as without it). Extra parameters
+(:data:`JOINT_PARAMETERS`): ``next`` the beacon after the plan's (the next of the tour) and
+``wnext`` its weight; ``oth``, ``oinfo``, ``ow`` the other unlocalized beacons' estimates,
+information (xx, xy, yy) and weights, N slots (weight 0: unused). Extra cost terms:
+
+- ``next``: wnext t_next / T_ref, t_next = √(d² + 1) / v_max + (v_max − v(t_f)·u) / a_max, d
+  and u the distance and direction from p(t_f) to ``next``: the seconds from the plan's end to
+  the next beacon, a turn included (a U-turn at full speed costs 2 v_max / a_max), so that the
+  plan arrives heading on rather than stopping or turning away.
+- ``others``: Σ_j ow_j × the ``fim`` term of beacon j's posterior (its prior ``oinfo`` plus
+  the plan's measurements about ``oth``): the information the plan buys about the beacons it
+  is not flying to; with every ``ow`` 0 the joint NLP is the one-beacon problem (plus ``next``).
 """
 
 from __future__ import annotations
@@ -73,6 +87,7 @@ __all__ = [
     "DISCRIMINATION_CHI2",
     "EXCESS_CAP",
     "GOAL_FRACTION",
+    "JOINT_PARAMETERS",
     "MISIDENTIFY_COST",
     "PARAMETERS",
     "PATH_LOSS_PARAMETERS",
@@ -195,6 +210,31 @@ def time_to_go(cfg: Config, var_go: float, info: Any, jxx: Any, jxy: Any, jyy: A
     return _softplus(gap_s, 2.0)  # ~ max(0, gap): nothing once the goal is met
 
 
+def _fim_cost(jxx: Any, jxy: Any, jyy: Any, var_goal: float) -> Any:
+    """The ``fim`` term's shape (weight 1) for the posterior information (jxx, jxy, jyy)."""
+    var_ratio = (jxx + jyy) / (jxx * jyy - jxy * jxy + 1e-9) / var_goal
+    excess = _softplus(var_ratio - 1.0, 8.0)
+    return 0.5 * ca.log(1.0 + excess) + VARIANCE_EXCESS_WEIGHT * excess / (1.0 + excess / EXCESS_CAP)
+
+
+def _joint_terms(sym: dict[str, Any], cp: Any, T: Any, m: int, pts: Any, height: Any, unit: Any,
+                 inv_var: Any, n_meas: Any, var_goal: float, v_max: float, a_max: float,
+                 slots: int) -> dict[str, Any]:
+    """The joint NLP's ``next`` and ``others`` terms (module docstring)."""
+    end = cp[m, :]
+    v_end = m * (cp[m, :] - cp[m - 1, :]) / T
+    gap = sym["next"].T - end
+    dist = ca.sqrt(ca.sumsqr(gap) + NEXT_SOFTENING_M2)
+    t_next = dist / v_max + (v_max - ca.dot(v_end, gap) / dist) / a_max
+    others: Any = 0.0
+    for j in range(slots):
+        oxx, oxy, oyy = (inv_var * v for v in fim.fim_entries(pts, sym["oth"][j, :].T, height, unit))
+        oi = sym["oinfo"]
+        others = others + sym["ow"][j] * _fim_cost(oi[j, 0] + n_meas * oxx, oi[j, 1] + n_meas * oxy,
+                                                   oi[j, 2] + n_meas * oyy, var_goal)
+    return {"next": sym["wnext"] * t_next / T_REF_S, "others": others}
+
+
 def _parameter_shapes(cfg: Config) -> dict[str, tuple[int, int]]:
     return {
         "p0": (1, 2),
@@ -219,6 +259,19 @@ PARAMETERS = ("p0", "v0", "phat", "info", "sig2", "dens", "alt", "inv_var", "w",
 PATH_LOSS_PARAMETERS = ("full", "ple")
 """The parameters added when the path loss is estimated (:func:`path_loss_unknowns` > 0): the
 full prior information over [north, east, P0?, n?] and the estimated path-loss exponent."""
+
+
+JOINT_PARAMETERS = ("next", "wnext", "oth", "oinfo", "ow")
+"""The parameters of the joint NLP (``joint_slots`` > 0), after the others: the next beacon of the
+tour and its weight; the other unlocalized beacons' estimates, information (xx, xy, yy) and
+weights, one row per slot."""
+
+NEXT_SOFTENING_M2 = 1.0
+"""d² + this under the square root of the ``next`` term: smooth where the end is on the next beacon."""
+
+
+def _joint_shapes(slots: int) -> dict[str, tuple[int, int]]:
+    return {"next": (2, 1), "wnext": (1, 1), "oth": (slots, 2), "oinfo": (slots, 3), "ow": (slots, 1)}
 
 
 def path_loss_unknowns(cfg: Config) -> int:
@@ -268,8 +321,12 @@ class PlannerNlp:
         return np.concatenate(flat)
 
 
-def build_nlp(cfg: Config) -> PlannerNlp:
-    """Build the NLP of the module docstring for ``cfg`` (symbolic graph and Ipopt, once)."""
+def build_nlp(cfg: Config, *, joint_slots: int = 0) -> PlannerNlp:
+    """Build the NLP of the module docstring for ``cfg`` (symbolic graph and Ipopt, once);
+    ``joint_slots`` > 0: the joint NLP for several beacons, with that many other beacons' slots
+    (range input, default cost mode only)."""
+    if joint_slots and (cfg.planner.faithful or path_loss_unknowns(cfg)):
+        raise ValueError("the joint NLP is for the default cost mode without path-loss unknowns")
     pc = cfg.planner
     m, m_el, K = pc.order, pc.elevated_order, pc.fim_samples
     v_max = cfg.vehicle.max_speed_m_s
@@ -281,6 +338,9 @@ def build_nlp(cfg: Config) -> PlannerNlp:
     n_q = path_loss_unknowns(cfg)
     names = PARAMETERS + (PATH_LOSS_PARAMETERS if n_q else ())
     shapes = {k: v for k, v in _parameter_shapes(cfg).items() if k in names}
+    if joint_slots:
+        names = names + JOINT_PARAMETERS
+        shapes.update(_joint_shapes(joint_slots))
     T = ca.SX.sym("T")
     free = ca.SX.sym("c", m - 1, 2)  # c_2..c_m
     sym = {name: ca.SX.sym(name, *shapes[name]) for name in names}
@@ -379,6 +439,9 @@ def build_nlp(cfg: Config) -> PlannerNlp:
             # the flight the termination rule still needs after this plan, as time
             "to_go": w[7] * time_to_go(cfg, var_go, info, jxx, jxy, jyy, inv_var, height, gain) / T_REF_S,
         }
+        if joint_slots:
+            cost_terms.update(_joint_terms(sym, cp, T, m, pts, height, unit, inv_var, n_meas, var_goal,
+                                           v_max, a_max, joint_slots))
     f = sum(cost_terms.values())
 
     x = ca.vertcat(T, ca.reshape(free, -1, 1), *([h_var] if h_var is not None else []))

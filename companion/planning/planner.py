@@ -27,8 +27,10 @@ from companion.planning.nlp import (
     TOGO_GOAL_FRACTION,
     TOGO_SIGMA_RATIO,
     WEIGHT_NAMES,
+    PlannerNlp,
     build_nlp,
     density_domain,
+    path_loss_unknowns,
 )
 from companion.planning.request import PlanRequest, PlanResult
 
@@ -46,6 +48,17 @@ def _weight_vector(**weights: float) -> FloatArray:
 
 
 _W = {name: i for i, name in enumerate(WEIGHT_NAMES)}
+
+JOINT_SLOTS = 9
+"""Other beacons' slots of the joint NLP: beacon ids are 0..9, so at most 9 besides the focus."""
+
+
+def joint_capable(cfg: Config) -> bool:
+    """The configuration can plan jointly for several beacons: several ids (or ``auto``),
+    ``planner.multi_beacon: joint``, the default cost mode, no path-loss unknowns."""
+    ids = cfg.beacon.id_list
+    return ((ids is None or len(ids) > 1) and cfg.planner.multi_beacon == "joint"
+            and not cfg.planner.faithful and path_loss_unknowns(cfg) == 0)
 
 
 class Planner:
@@ -71,6 +84,9 @@ class Planner:
         self._lock = threading.Lock()
         self._nlp = build_nlp(cfg)
         self._solver = self._nlp.solver
+        # several beacons: the joint NLP beside the one-beacon one (which stays as it is)
+        self._joint_nlp: PlannerNlp | None = build_nlp(cfg, joint_slots=JOINT_SLOTS) \
+            if joint_capable(cfg) else None
         wc = pc.faithful_weights if self.faithful else pc.weights
         fim_w = wc.fim if pc.fim else 0.0
         estimate_w = 0.0 if self.faithful else 1.0
@@ -85,13 +101,46 @@ class Planner:
                                    domain_n=self.domain_n, domain_e=self.domain_e,
                                    var_goal=self.var_goal, discriminate_w=self._discriminate_w)
 
+    def _nlp_for(self, req: PlanRequest) -> PlannerNlp:
+        """The joint NLP for a joint request (when this configuration has one), else the one-beacon NLP."""
+        if req.joint and self._joint_nlp is not None:
+            return self._joint_nlp
+        return self._nlp
+
+    def _joint_params(self, req: PlanRequest) -> dict[str, ArrayLike]:
+        """The joint NLP's own parameters: the next beacon (or none: weight 0) and the other
+        beacons' slots (unused: weight 0, at the estimate, with a unit prior)."""
+        n = JOINT_SLOTS
+        phat = np.asarray(req.estimate_ne_m, dtype=float)
+        nxt = req.next_ne_m
+        oth = np.tile(phat, (n, 1))
+        oinfo = np.tile([1.0, 0.0, 1.0], (n, 1))
+        ow = np.zeros(n)
+        pos_in, inf_in, w_in = req.others_ne_m, req.others_information, req.others_weight
+        if pos_in is not None and inf_in is not None and w_in is not None:
+            pos = np.asarray(pos_in, dtype=float).reshape(-1, 2)
+            inf = np.asarray(inf_in, dtype=float).reshape(-1, 2, 2)
+            wts = np.asarray(w_in, dtype=float).reshape(-1)
+            k = len(pos)
+            if k > n or len(inf) != k or len(wts) != k:
+                raise ValueError(f"others: at most {n} beacons, one estimate, information and weight each")
+            oth[:k] = pos
+            oinfo[:k] = np.column_stack([inf[:, 0, 0], inf[:, 0, 1], inf[:, 1, 1]])
+            ow[:k] = wts
+        return {"next": phat if nxt is None else np.asarray(nxt, dtype=float),
+                "wnext": 0.0 if nxt is None else self._weights[_W["time"]],
+                "oth": oth, "oinfo": oinfo, "ow": ow}
+
     def _params(self, req: PlanRequest, v0: FloatArray) -> FloatArray:
         info = np.asarray(req.information, dtype=float)
         r_t = self.cfg.termination.radius_m
         extra: dict[str, ArrayLike] = {}
-        if self._nlp.path_loss_unknowns:
+        nlp = self._nlp_for(req)
+        if nlp.path_loss_unknowns:
             extra = {"full": self._full_information(req, info), "ple": self._path_loss_exponent(req)}
-        return self._nlp.parameters(
+        if nlp is self._joint_nlp:
+            extra.update(self._joint_params(req))
+        return nlp.parameters(
             p0=np.asarray(req.position_ne_m, float), v0=v0, phat=np.asarray(req.estimate_ne_m, float),
             info=[info[0, 0], info[0, 1], info[1, 1]], sig2=req.sigma_est_m**2 + r_t**2,
             dens=np.asarray(req.density_params, float), alt=req.altitude_m,
@@ -194,7 +243,8 @@ class Planner:
             return self._fallback(req, p0, v0, f"bad request: {exc}", 0.0, 0)
         if not (np.all(np.isfinite(params)) and np.all(np.isfinite(x0))):
             return self._fallback(req, p0, v0, "non-finite input", 0.0, 0)
-        nlp = self._nlp
+        nlp = self._nlp_for(req)
+        solver = nlp.solver
         lbx, ubx = nlp.lbx, nlp.ubx
         if nlp.free_altitude:
             h0 = self._altitude_guess(req)
@@ -204,9 +254,9 @@ class Planner:
                 lbx[-1] = ubx[-1] = h0
         x0 = np.clip(x0, lbx, ubx)
         t0 = time.perf_counter()
-        sol = self._solver(x0=x0, p=params, lbx=lbx, ubx=ubx, lbg=nlp.lbg, ubg=nlp.ubg)
+        sol = solver(x0=x0, p=params, lbx=lbx, ubx=ubx, lbg=nlp.lbg, ubg=nlp.ubg)
         elapsed = time.perf_counter() - t0
-        stats = self._solver.stats()
+        stats = solver.stats()
         status = str(stats.get("return_status", "unknown"))
         iters = int(stats.get("iter_count", -1))
         x = np.asarray(sol["x"]).ravel()

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from companion.maths.bernstein import FloatArray
 from companion.maths.trajectory import Trajectory
 
@@ -36,6 +38,19 @@ class PlanRequest:
     # configured exponent
     full_information: FloatArray | None = None
     path_loss_exponent: float | None = None
+    # several beacons, joint planning (the joint NLP; all None: the one-beacon problem): the
+    # beacon after this plan's (the next of the tour), and the other unlocalized beacons'
+    # estimates (N, 2), information matrices (N, 2, 2) and weights (N,) of their information term
+    next_ne_m: FloatArray | None = None
+    others_ne_m: FloatArray | None = None
+    others_information: FloatArray | None = None
+    others_weight: FloatArray | None = None
+
+    @property
+    def joint(self) -> bool:
+        """The request is for the joint NLP: a next beacon, or another beacon's information, to plan for."""
+        w = self.others_weight
+        return self.next_ne_m is not None or (w is not None and bool(np.any(np.asarray(w) > 0.0)))
 
 
 @dataclass(frozen=True, slots=True)
