@@ -244,7 +244,7 @@ class Planner:
         if not (np.all(np.isfinite(params)) and np.all(np.isfinite(x0))):
             return self._fallback(req, p0, v0, "non-finite input", 0.0, 0)
         nlp = self._nlp_for(req)
-        solver = nlp.solver
+        solver = self._solver if nlp is self._nlp else nlp.solver
         lbx, ubx = nlp.lbx, nlp.ubx
         if nlp.free_altitude:
             h0 = self._altitude_guess(req)
