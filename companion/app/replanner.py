@@ -1,4 +1,5 @@
-"""The replan loop: every ΔT (or at once when asked), a solve in a worker thread from the state at
+"""The replan loop: every ΔT (or at once when asked: a beacon localized, or with several beacons
+planned jointly one whose estimate changed kind), a solve in a worker thread from the state at
 the time the new plan takes over; a failed, NaN or late solve keeps the previous plan and counts.
 Whether it may plan at all is the supervisor's (:func:`companion.app.supervisor.plans`).
 """
@@ -25,6 +26,8 @@ class Replanner:
         self.consecutive_failures = 0
         self.last_error = ""
         self.solve_times_s: list[float] = []
+        # several beacons, joint: an estimate that changed kind (MultiSearch) replans at once
+        mission.search.on_replan_wanted = self.now
 
     def now(self) -> None:
         """Replan at once (engaged, or a hold's cause went away)."""

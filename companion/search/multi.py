@@ -16,16 +16,32 @@ exactly as before. Pure: no clock, no I/O; times are the callers'.
   listening. The search is over when every beacon heard is localized, or the others are and the
   rest have been silent for ``beacon.silence_timeout_s`` (silent for good: reported not
   localized with their last estimate).
-- :meth:`MultiSearch.plan_request` plans for one beacon at a time, the *focus*:
+- :meth:`MultiSearch.plan_request` plans for a *focus* beacon:
   ``planner.multi_beacon: joint`` takes at each replan the first beacon of the shortest tour
   from the vehicle through every unlocalized estimate (so the order is re-decided as estimates
   move); ``one_at_a_time`` (the baseline) the nearest unlocalized estimate, kept until it is
-  localized; the others are only listened to. A beacon silent for ``beacon.silence_timeout_s``
-  is planned for only when no beacon that is still heard is left.
+  localized, with the others only listened to (the one-beacon problem of the focus). A beacon
+  silent for ``beacon.silence_timeout_s`` is planned for only when no beacon that is still heard
+  is left.
+- ``joint`` plans for the tour, not only its first beacon (:meth:`MultiSearch._joint_request`):
+  the request carries the next beacon of the tour (the joint NLP's ``next`` term: arrive heading
+  on to it) and every other unlocalized beacon's estimate and information, weighted by
+  :data:`OTHERS_INFORMATION_WEIGHT` times how far it is from its termination rule's precision
+  (:func:`precision_deficit`). Once the focus meets the precision only arriving is missing: a
+  transit leg at full speed towards it, a replan period's flight (plus
+  :data:`TRANSIT_MARGIN_S`) at a time, and within that reach a leg through it to as far beyond,
+  not a plan that slows down to end on it; the next plan starts as soon as it is localized. An
+  estimate that changes kind (a range circle becomes a mirror pair, a pair one point) asks for a
+  replan at once (``on_replan_wanted``): the plan being flown was made for what is no longer
+  known. Measured (``companion study multi``, 3 beacons, 50 runs, seed 1): mean t_f 105.1 s
+  before, 99.4 s with these (added in turn: transit legs 3 s, replanning on a change of kind 2 s,
+  legs through 1.2 s; the ``next`` term alone 0.1 s; the others' information at weight 1 cost
+  6 s, at 0.25 0.7 s, hence weight 0).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Callable
@@ -41,6 +57,8 @@ from companion.maths.trajectory import Trajectory
 from companion.planning import PlanRequest
 from companion.search.history import DensityHistory
 from companion.search.pipeline import TRACK_MAXLEN, MeasurementOutcome, SearchCounts, SearchPipeline
+from companion.search.request import information_of
+from companion.search.termination import is_first_fix, meets_precision
 from companion.search.tracking import TrackPoint, VehicleTrack
 
 __all__ = ["BeaconState", "MultiSearch"]
@@ -51,6 +69,16 @@ nearest-neighbour."""
 SWITCH_MARGIN_M = 2.0
 """The joint focus changes only when the new tour is shorter by this much (no dithering between
 two near-equal orders)."""
+TRANSIT_MARGIN_S = 1.0
+"""A transit leg aims this many seconds of flight beyond one replan period's."""
+THROUGH_MIN_FRACTION = 0.5
+"""Closer to the focus than this fraction of r_t the plan is the focus's own (the line through it
+is not defined well enough)."""
+OTHERS_INFORMATION_WEIGHT = 0.0
+"""Weight (times ``planner.weights.fim`` and the precision deficit) of the other beacons'
+information in a joint plan. 0: measured on the multi study (seed 1, 50 runs), weight 1 made the
+mean t_f 6 s longer: the tour itself brings the others to precision long before they are reached
+(mean: 30 s and 49 s, reached at 68 s and 105 s), and buying more bends the path."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,6 +113,8 @@ class MultiSearch:
         self.warnings: list[str] = []
         self._focus = next(iter(self.beacons))
         self._heard_any_other = False
+        self.on_replan_wanted: Callable[[], None] | None = None
+        self._kind: dict[int, tuple[bool, bool]] = {}
 
     def _add_beacon(self, beacon_id: int) -> SearchPipeline:
         p = SearchPipeline(self.cfg, track=self.track)
@@ -121,6 +151,7 @@ class MultiSearch:
         out = p.add_measurement(time_s, value, kind)
         if out.status in ("accepted", "rejected"):
             self.last_heard[beacon_id] = time_s
+        self._check_kind(beacon_id)
         return out
 
     def add_paired(self, measurement: Measurement, beacon_id: int = 0) -> MeasurementOutcome | None:
@@ -130,7 +161,23 @@ class MultiSearch:
             return None
         out = p.add_paired(measurement)
         self.last_heard[beacon_id] = measurement.time_s
+        self._check_kind(beacon_id)
         return out
+
+    def _check_kind(self, beacon_id: int) -> None:
+        """``joint``: ask for a replan (``on_replan_wanted``) when an unlocalized beacon's estimate
+        changes kind (a range circle becomes a mirror pair, a pair becomes one point, or back):
+        the plan being flown was made for what is no longer known."""
+        if self.single or self.mode != "joint" or beacon_id in self.localized_at:
+            return
+        est = self.beacons[beacon_id].estimate
+        if est is None:
+            return
+        kind = (is_first_fix(est), bool(getattr(est, "ambiguous", False)))
+        before = self._kind.get(beacon_id)
+        self._kind[beacon_id] = kind
+        if before is not None and before != kind and self.on_replan_wanted is not None:
+            self.on_replan_wanted()
 
     # ------------------------------------------------------------------ outputs
 
@@ -223,30 +270,81 @@ class MultiSearch:
 
     def plan_request(self, t_s: float, position_ne_m: FloatArray, velocity_ne_m_s: FloatArray,
                      altitude_m: float, previous: Trajectory | None) -> PlanRequest:
-        """The planning problem for the focus beacon (chosen here, see the module docstring)."""
-        if not self.single:
-            self._focus = self._choose_focus(position_ne_m, t_s)
-        return self.focus.plan_request(t_s, position_ne_m, velocity_ne_m_s, altitude_m, previous)
+        """The planning problem for the focus beacon (chosen here, see the module docstring);
+        ``joint``: with the next beacon of the tour and the others' information."""
+        if self.single:
+            return self.focus.plan_request(t_s, position_ne_m, velocity_ne_m_s, altitude_m, previous)
+        order = self._choose_order(position_ne_m, t_s)
+        self._focus = order[0]
+        req = self.focus.plan_request(t_s, position_ne_m, velocity_ne_m_s, altitude_m, previous)
+        if self.mode != "joint" or is_first_fix(self.focus.estimate):  # type: ignore[arg-type]
+            return req
+        return self._joint_request(req, order)
 
-    def _choose_focus(self, pos: FloatArray, now_s: float) -> int:
+    def _joint_request(self, req: PlanRequest, order: list[int]) -> PlanRequest:
+        """``req`` (the focus's) with the next beacon of the tour, when its estimate is more than
+        a range circle, and every other unlocalized beacon's information, weighted by how far it
+        is from its termination rule's precision (:func:`precision_deficit`)."""
+        nxt = next((i for i in order[1:] if _located(self.beacons[i].estimate)), None)
+        est = self.focus.estimate
+        if est is not None and meets_precision(self.cfg, est):
+            # only arriving is missing: a transit leg towards the focus, a replan period's flight
+            # (and a margin) at a time, arriving heading on to it; within that reach, through it
+            # to the point as far beyond (a plan ending on it would have to slow down: a plan
+            # lasts at least planner.min_horizon_s), and the next plan starts once it is localized
+            goal = _ne(est)
+            p0 = np.asarray(req.position_ne_m, dtype=float)[:2]
+            d = float(np.hypot(*(goal - p0)))
+            reach = self.cfg.vehicle.max_speed_m_s * (self.cfg.planner.replan_period_s + TRANSIT_MARGIN_S)
+            if d > THROUGH_MIN_FRACTION * self.cfg.termination.radius_m:
+                return dataclasses.replace(req, estimate_ne_m=p0 + (goal - p0) * (reach / d), explore=True,
+                                           previous=None, sigma_est_m=0.0, alternative_ne=None,
+                                           explore_pair_ne=None, next_ne_m=goal if d > reach else None)
+        ests = [e for i in self.unlocalized() if i != self._focus
+                and (e := self.beacons[i].estimate) is not None and _located(e)]
+        fim_w = self.cfg.planner.weights.fim if self.cfg.planner.fim else 0.0
+        return dataclasses.replace(
+            req,
+            next_ne_m=None if nxt is None else _ne(self.beacons[nxt].estimate),
+            others_ne_m=np.array([_ne(e) for e in ests]).reshape(-1, 2),
+            others_information=np.array([information_of(e) for e in ests]).reshape(-1, 2, 2),
+            others_weight=np.array([OTHERS_INFORMATION_WEIGHT * fim_w * precision_deficit(self.cfg, e)
+                                    for e in ests]))
+
+    def _choose_order(self, pos: FloatArray, now_s: float) -> list[int]:
+        """The focus first, then (joint) the rest of the tour planned through the unlocalized estimates."""
         left = [i for i in self.unlocalized() if self.beacons[i].estimate is not None]
         heard = [i for i in left if not self._silent(i, now_s)]
         left = heard or left  # a silent beacon is flown to only when no other is left
         if not left:
             with_est = [i for i in self.beacons if self.beacons[i].estimate is not None]
-            return self._focus if self._focus in with_est or not with_est else with_est[0]
+            return [self._focus if self._focus in with_est or not with_est else with_est[0]]
         pts = {i: _ne(self.beacons[i].estimate) for i in left}
         p0 = np.asarray(pos, dtype=float)[:2]
         if self.mode == "one_at_a_time":
             if self._focus in left:
-                return self._focus
-            return min(left, key=lambda i: float(np.hypot(*(pts[i] - p0))))
+                return [self._focus]
+            return [min(left, key=lambda i: float(np.hypot(*(pts[i] - p0))))]
         best, best_len = _shortest_tour(p0, pts)
         if self._focus in left and best[0] != self._focus:
-            keep = [self._focus] + [i for i in best if i != self._focus]
+            rest = {i: q for i, q in pts.items() if i != self._focus}
+            keep = [self._focus] + (_shortest_tour(pts[self._focus], rest)[0] if rest else [])
             if _tour_length(p0, pts, keep) <= best_len + SWITCH_MARGIN_M:
-                return self._focus
-        return best[0]
+                return keep
+        return best
+
+
+def _located(est: Estimate | None) -> bool:
+    """The estimate is a point (not a first fix's range circle nor an ambiguous pair)."""
+    return est is not None and not getattr(est, "ambiguous", False)
+
+
+def precision_deficit(cfg: Config, est: Estimate) -> float:
+    """How far ``est`` is from its termination rule's precision, in [0, 1]: 1 - λ_min(I) max_sigma²
+    (0 once the major 1-sigma axis is at most ``termination.max_sigma_m``)."""
+    info = information_of(est)
+    lam = float(np.linalg.eigvalsh(0.5 * (info + info.T))[0])
+    return float(np.clip(1.0 - lam * cfg.termination.max_sigma_m ** 2, 0.0, 1.0))
 
 
 def _ne(est: Estimate | None) -> FloatArray:

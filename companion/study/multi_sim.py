@@ -4,7 +4,9 @@ As :func:`companion.study.sim.simulate` (ideal tracking, readings where the vehi
 planner every ``replan_period_s``), with K beacons at once: at each measurement instant every
 beacon sends one reading, drawn from its own noise stream, and the search is the
 :class:`companion.search.multi.MultiSearch` the live mission uses. When a beacon is localized the
-planner is asked at once for the next (a plan that ended over a found beacon is not flown on). The
+planner is asked at once for the next (a plan that ended over a found beacon is not flown on), and
+so it is when the search asks for it (``on_replan_wanted``: ``joint``, an estimate changed kind),
+as the mission's replanner does. The
 mission ends when every beacon is localized (the vehicle within r_t of each one's own estimate,
 certain enough; the truth is never consulted) or at ``termination.max_time_s``.
 """
@@ -105,6 +107,8 @@ def simulate_multi(cfg: Config, targets_ne_m: list[tuple[float, float]], seed: i
     planner = planner if planner is not None else Planner(cfg)
     found: list[int] = []
     search = MultiSearch(cfg, on_localized=lambda i, _e, _t: found.append(i))
+    wanted: list[bool] = []
+    search.on_replan_wanted = lambda: wanted.append(True)
     model = search.focus.model
     truth = _truth_model(cfg, model)
     alt = cfg.vehicle.search_altitude_m
@@ -147,8 +151,9 @@ def simulate_multi(cfg: Config, targets_ne_m: list[tuple[float, float]], seed: i
         n_found = len(found)
         if search.is_localized(pos, now_s=t):
             break
-        if len(found) > n_found:
-            next_replan = t  # a beacon found: plan for the next now
+        if len(found) > n_found or wanted:
+            next_replan = t  # a beacon found, or an estimate changed kind (joint): plan now
+            wanted.clear()
         if t + 1e-9 >= next_replan and any(p.estimate is not None for p in search.beacons.values()):
             req = search.plan_request(t, pos, s.velocity_ne_m_s, alt, traj)
             res: PlanResult = planner.plan(req)
