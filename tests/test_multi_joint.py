@@ -170,8 +170,9 @@ class _Fixed:
         return self.est
 
 
-def _search(mode: str, ests: dict[int, Estimate]) -> MultiSearch:
+def _search(mode: str, ests: dict[int, Estimate], others_weight: float = 0.0) -> MultiSearch:
     cfg = replace_path(multi_config(), "planner.multi_beacon", mode)
+    cfg = replace_path(cfg, "planner.others_information_weight", others_weight)
     s = MultiSearch(cfg)
     for i, e in ests.items():
         s.beacons[i].estimator = _Fixed(e)  # type: ignore[assignment]
@@ -188,7 +189,15 @@ def test_the_joint_request_carries_the_next_beacon_and_weights_by_the_precision_
     assert s.focus_id == 0 and not req.explore
     np.testing.assert_allclose(req.next_ne_m, [15.0, 0.0])  # type: ignore[arg-type]
     np.testing.assert_allclose(req.others_ne_m, [[15.0, 0.0], [30.0, 0.0]])  # type: ignore[arg-type]
-    assert req.others_weight is not None and np.all(req.others_weight == 0.0)  # see OTHERS_INFORMATION_WEIGHT
+    assert req.others_weight is not None and np.all(req.others_weight == 0.0)  # the default: off
+    weighted = _search("joint", {0: _est(5.0, 0.0, 1.0), 1: _est(15.0, 0.0, 0.5), 2: _est(30.0, 0.0, 0.1)},
+                       others_weight=2.0).plan_request(0.0, np.zeros(2), np.zeros(2), ALT_M, None)
+    cfg = multi_config()
+    w = weighted.others_weight
+    assert w is not None
+    # beacon 1 (1-sigma 0.5 m) is short of max_sigma (0.27 m) by 1 - (0.27/0.5)^2; beacon 2 is not
+    assert w[0] == pytest.approx(2.0 * cfg.planner.weights.fim * (1.0 - (0.27 / 0.5) ** 2), rel=1e-6)
+    assert w[1] == 0.0
     base = _search("one_at_a_time",
                    {0: _est(5.0, 0.0, 1.0), 1: _est(15.0, 0.0, 0.5), 2: _est(30.0, 0.0, 0.1)})
     plain = base.plan_request(0.0, np.zeros(2), np.zeros(2), ALT_M, None)

@@ -216,6 +216,12 @@ class PlannerConfig:
     """Several beacons: ``joint`` re-decides at each replan which beacon to fly to (the first of
     the shortest tour through the unlocalized estimates); ``one_at_a_time`` flies to the nearest
     unlocalized estimate until it is localized (the baseline). Both listen to every beacon."""
+    others_information_weight: float = num(0.0, ge=0.0, le=100.0,
+                                            doc="joint: weight of the other beacons' information")
+    """``joint``: the weight (times ``weights.fim`` and each beacon's precision deficit) of the
+    information about the beacons other than the one flown to. 0 by default: on the multi study
+    (seed 1, 50 runs) 1 made the mean t_f 6 s longer and 0.25 0.7 s longer, the tour itself bringing
+    the others to precision long before they are reached."""
 
     def _check(self) -> list[tuple[str, str]]:
         out = []

@@ -26,7 +26,7 @@ exactly as before. Pure: no clock, no I/O; times are the callers'.
 - ``joint`` plans for the tour, not only its first beacon (:meth:`MultiSearch._joint_request`):
   the request carries the next beacon of the tour (the joint NLP's ``next`` term: arrive heading
   on to it) and every other unlocalized beacon's estimate and information, weighted by
-  :data:`OTHERS_INFORMATION_WEIGHT` times how far it is from its termination rule's precision
+  ``planner.others_information_weight`` times how far it is from its termination rule's precision
   (:func:`precision_deficit`). Once the focus meets the precision only arriving is missing: a
   transit leg at full speed towards it, a replan period's flight (plus
   :data:`TRANSIT_MARGIN_S`) at a time, and within that reach a leg through it to as far beyond,
@@ -74,13 +74,6 @@ TRANSIT_MARGIN_S = 1.0
 THROUGH_MIN_FRACTION = 0.5
 """Closer to the focus than this fraction of r_t the plan is the focus's own (the line through it
 is not defined well enough)."""
-OTHERS_INFORMATION_WEIGHT = 0.0
-"""Weight (times ``planner.weights.fim`` and the precision deficit) of the other beacons'
-information in a joint plan. 0: measured on the multi study (seed 1, 50 runs), weight 1 made the
-mean t_f 6 s longer: the tour itself brings the others to precision long before they are reached
-(mean: 30 s and 49 s, reached at 68 s and 105 s), and buying more bends the path."""
-
-
 @dataclass(frozen=True, slots=True)
 class BeaconState:
     """One beacon's outcome: ``localized_at_s`` (None: not localized), its current estimate,
@@ -302,14 +295,14 @@ class MultiSearch:
                                            explore_pair_ne=None, next_ne_m=goal if d > reach else None)
         ests = [e for i in self.unlocalized() if i != self._focus
                 and (e := self.beacons[i].estimate) is not None and _located(e)]
-        fim_w = self.cfg.planner.weights.fim if self.cfg.planner.fim else 0.0
+        pc = self.cfg.planner
+        fim_w = pc.others_information_weight * (pc.weights.fim if pc.fim else 0.0)
         return dataclasses.replace(
             req,
             next_ne_m=None if nxt is None else _ne(self.beacons[nxt].estimate),
             others_ne_m=np.array([_ne(e) for e in ests]).reshape(-1, 2),
             others_information=np.array([information_of(e) for e in ests]).reshape(-1, 2, 2),
-            others_weight=np.array([OTHERS_INFORMATION_WEIGHT * fim_w * precision_deficit(self.cfg, e)
-                                    for e in ests]))
+            others_weight=np.array([fim_w * precision_deficit(self.cfg, e) for e in ests]))
 
     def _choose_order(self, pos: FloatArray, now_s: float) -> list[int]:
         """The focus first, then (joint) the rest of the tour planned through the unlocalized estimates."""
