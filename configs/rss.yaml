@@ -31,6 +31,8 @@ measurement:
     path_loss_exponent_spread: 0.6
     d0_m: 1.0
     sigma_db: 3.0           # shadowing and fading at one position, 1 sigma
+    shadowing_m: 5.0        # the covariance admits errors correlated over this much of the
+    shadowing_db: 0.0       #   receiver's position, at least this strong (0: from the residuals)
 estimator:
   kind: nls                 # least squares over (north, east, P0, n)
   area_prior: rss           # the beacon is in the area: no estimate beyond it + area_margin_m

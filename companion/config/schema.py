@@ -110,7 +110,11 @@ class RssConfig:
 
     ``p0_dbm`` and ``path_loss_exponent`` are the nominal values of Gaussian priors whose 1-sigma
     spreads are ``p0_spread_db`` and ``path_loss_exponent_spread``; the estimator estimates P0
-    and n with the position (docs/rss.md). A spread of 0 means known exactly (the estimator of
+    and n with the position (docs/rss.md). ``shadowing_m``: the correlation distance of the
+    log-normal shadowing that ``estimator.inflate_covariance`` admits (the covariance counts
+    readings within it of each other as correlated, their shared share estimated from the
+    residuals); ``shadowing_db``: a floor on that shadowing's 1-sigma, for a user who knows the
+    environment (0: the residuals alone). A spread of 0 means known exactly (the estimator of
     before: position only). The defaults say what a configured P0 and n usually are in the
     field: a datasheet's transmit power and a textbook exponent, good to a few dB and a few
     tenths.
@@ -122,6 +126,10 @@ class RssConfig:
     sigma_db: float = num(2.0, gt=0.0, le=20.0)
     p0_spread_db: float = num(6.0, ge=0.0, le=40.0, doc="1-sigma of P0's prior; 0 = known")
     path_loss_exponent_spread: float = num(0.5, ge=0.0, le=3.0, doc="1-sigma of n's prior; 0 = known")
+    shadowing_m: float = num(5.0, gt=0.0, le=1000.0,
+                             doc="correlation distance of the shadowing the covariance admits")
+    shadowing_db: float = num(0.0, ge=0.0, le=20.0,
+                              doc="floor on the shadowing's 1-sigma (0: from the residuals alone)")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -154,7 +162,8 @@ class EstimatorConfig:
     ``area_prior``: the beacon is in the search area; no estimate leaves the area widened by
     ``area_margin_m``, and data that keep pulling it out are reported ("beacon outside the
     search area?"). ``inflate_covariance``: widen the covariance by the residuals' scale
-    (sqrt(chi^2/dof) when > 1) and correlation along the track. Each for ``rss`` input only
+    (chi^2/dof when > 1) and their correlation over the receiver's position
+    (``measurement.rss.shadowing_m``; companion/estimation/correlated.py). Each for ``rss`` input only
     (the default: the range estimator of the paper results stays as it was, bit for bit), for
     every input, or never.
     """

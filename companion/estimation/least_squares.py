@@ -68,16 +68,22 @@ the gate and the invalid-value rule):
   estimate leaves it. A fix held on the box's edge by data that pull outwards is published with
   ``outside_area_pull`` set and not ``converged``; after ``PULL_WARN_AFTER`` such solves in a
   row a warning "beacon outside the search area?" is logged (once per episode).
-- **Honest covariance** (``inflate_covariance``). The covariance is multiplied by
-  s² = max(1, χ²/dof) · τ: χ² the cost at the fix (Huber on normalised residuals, plus the
-  prior's share), dof = terms − unknowns, and τ the integrated autocorrelation time of the
-  window's residuals in time order (:func:`correlation_time`: 1 for white residuals): noise
-  larger than σ, a model that is only approximately right (log-normal shadowing, a few dB of
-  bias) and residuals correlated along the track all widen it instead of leaving it 12 σ off.
-  (Shadowing fixed to the ground that the vehicle crosses again and again is a bias no
-  residual statistic of one window sees in full: docs/rss.md.) The gate
-  then uses the inflated noise, S = H P Hᵀ + max(1, χ²/dof) σ². Off by default (the range
-  estimator of the paper results keeps σ as given); the configuration turns it on for RSS.
+- **Honest covariance** (``inflate_covariance``). The readings' errors are taken as
+  C = σ² (v_w I + c_s K), K_ij = exp(−|x_i − x_j| / L) over the receivers' 3-D positions
+  (log-normal shadowing correlated over ``shadowing_m`` = L, the same at a place whenever the
+  vehicle comes back), and the published covariance is the least-squares fix's sandwich
+  covariance under C: v_w A⁻¹ + c_s A⁻¹ Gᵀ K G A⁻¹ over the working set (A the information,
+  G = W J; :mod:`companion.estimation.correlated`). c_s and v_w are variance-component moment
+  estimates from the working set's residuals that allow for the share of the field the fit
+  absorbs; c_s counts when it exceeds twice its white-noise standard deviation, and is at least
+  (``shadowing_db`` / σ)²; v_w is at least 1 (never less noise than configured), and when no
+  shared share counts it is max(1, χ²/dof) as before (χ² the cost at the fix, dof = terms −
+  unknowns). The kernel is over positions, not time, so a place circled ten times counts once
+  per correlation length. The gate then uses S = H P Hᵀ + (v_w + c_s) σ². ``Estimate.cov_scale``
+  is the factor on the major axis' variance. Readings folded into the prior count as white (the
+  kernel needs positions); a fix held on a local peak of the shadowing far from the beacon is
+  a second minimum no covariance at the first one describes (docs/rss.md). Off by default (the
+  range estimator of the paper results keeps σ as given); the configuration turns it on for RSS.
 - **Determinism.** No randomness: the same measurement sequence gives bit-identical estimates.
 """
 
@@ -100,8 +106,8 @@ from companion.estimation._base import (
     rejected_result,
 )
 from companion.estimation.candidates import Candidate, CandidateSearch
+from companion.estimation.correlated import exponential_kernel, sandwich_extra, variance_components
 from companion.estimation.gauss_newton import (
-    correlation_time,
     full_covariance,
     huber_weights,
     position_covariance,
@@ -167,7 +173,8 @@ class LeastSquaresEstimator(Counted):
     path-loss, search-area and covariance policies. Options are keyword-only and validated
     (``ValueError``). ``area``: (north_min, north_max, east_min, east_max) the estimate must stay
     in (None: unbounded). ``inflate_covariance``: widen the covariance by the residuals' scale
-    and correlation.
+    and their correlation over ``shadowing_m`` metres of the receiver's position, the shared
+    share at least (``shadowing_db`` / σ)².
     """
 
     def __init__(
@@ -188,6 +195,8 @@ class LeastSquaresEstimator(Counted):
         max_iter: int = 20,
         area: AreaBox | None = None,
         inflate_covariance: bool = False,
+        shadowing_m: float = 5.0,
+        shadowing_db: float = 0.0,
     ) -> None:
         check_positive_int("window_size", window_size, 2)
         check_positive_int("reservoir_size", reservoir_size, 2)
@@ -202,6 +211,7 @@ class LeastSquaresEstimator(Counted):
             ("ambiguity_chi2", ambiguity_chi2),
             ("min_baseline_m", min_baseline_m),
             ("merge_distance_m", merge_distance_m),
+            ("shadowing_m", shadowing_m),
         ):
             check_positive(name, value)
         if area is not None:
@@ -213,6 +223,10 @@ class LeastSquaresEstimator(Counted):
         self._state = StateModel.of(model, area=None if area is None else tuple(map(float, area)))  # type: ignore[arg-type]
         self.area = area
         self.inflate_covariance = bool(inflate_covariance)
+        if not (shadowing_db >= 0.0 and math.isfinite(shadowing_db)):
+            raise ValueError(f"shadowing_db must be finite and >= 0, got {shadowing_db!r}")
+        self.shadowing_m = float(shadowing_m)
+        self.shadowing_db = float(shadowing_db)
         self.window_size = int(window_size)
         self.reservoir_size = int(reservoir_size)
         self.huber_k = float(huber_k)
@@ -515,20 +529,34 @@ class LeastSquaresEstimator(Counted):
         return {"p0_dbm": p0, "p0_sigma_db": sig["p0"], "path_loss_exponent": n,
                 "path_loss_exponent_sigma": sig["n"]}
 
-    def _scale(self, sensors: FloatArray, z: FloatArray, best: Candidate) -> tuple[float, float]:
-        """(max(1, χ²/dof), the whole variance factor s²) at the best fix; (1, 1) without inflation."""
+    def _honest(self, sensors: FloatArray, z: FloatArray, best: Candidate,
+                cov_full: FloatArray) -> tuple[float, FloatArray, float]:
+        """(the readings' variance factor for the gate, the covariance, its widening) at the best
+        fix: v_w A⁻¹ + c_s A⁻¹ Gᵀ K G A⁻¹ (:mod:`companion.estimation.correlated`); without
+        inflation (1, A⁻¹, 1)."""
         if not self.inflate_covariance:
-            return 1.0, 1.0
-        terms = len(z) + self._prior.count + len(self._state.free)
-        dof = terms - self._state.dim
-        noise = max(1.0, best.cost / dof) if dof > 0 else 1.0
-        # residuals correlated along the track carry fewer independent readings than they count
-        n = self._win_n
-        if n < 3:
-            return noise, noise
-        order = np.roll(np.arange(n), -self._win_next) if n == self.window_size else np.arange(n)
-        e = self._win_z[order] - self._state.predict_many(self._win_s[order], best.x)
-        return noise, noise * correlation_time(e)
+            return 1.0, cov_full, 1.0
+        state = self._state
+        sigma = self._model.sigma
+        e = (z - state.predict_many(sensors, best.x)) / sigma
+        w = huber_weights(e, self.huber_k)
+        jac = state.jacobian_many(sensors, best.x) / sigma
+        kernel = exponential_kernel(sensors, self.shadowing_m)
+        vc = variance_components(w * e, jac, cov_full, kernel)
+        floor = (self.shadowing_db / sigma) ** 2
+        c_s = max(vc.shared if vc.significant else 0.0, floor)
+        if c_s > 0.0:
+            v_w = max(1.0, vc.white)  # the white share, never below the configured sigma
+        else:
+            terms = len(z) + self._prior.count + len(state.free)
+            dof = terms - state.dim
+            v_w = max(1.0, best.cost / dof) if dof > 0 else 1.0
+        cov = v_w * cov_full
+        if c_s > 0.0:
+            cov = cov + c_s * sandwich_extra(cov_full, jac * w[:, None], kernel)
+        before = float(np.linalg.eigvalsh(cov_full[:2, :2])[-1])
+        after = float(np.linalg.eigvalsh(cov[:2, :2])[-1])
+        return v_w + c_s, cov, after / before if before > 0.0 else 1.0
 
     def _note_pull(self, pulled: bool) -> None:
         """Count solves held on the box's edge; warn once per episode after PULL_WARN_AFTER."""
@@ -548,11 +576,8 @@ class LeastSquaresEstimator(Counted):
         if best is None:  # pragma: no cover - _solve always sets it on this path
             return
         state = self._state
-        cov_full = full_covariance(best.info, state)
-        noise2, scale2 = self._scale(sensors, z, best)
+        noise2, cov_full, scale2 = self._honest(sensors, z, best, full_covariance(best.info, state))
         self._noise_scale2 = noise2
-        if scale2 != 1.0:
-            cov_full = scale2 * cov_full
         cov = cov_full if state.dim == 2 else np.array(cov_full[:2, :2])
         alt = self._alt
         ambiguous = alt is not None and alt.cost - best.cost < self.ambiguity_chi2

@@ -41,6 +41,9 @@ def make_estimator_from_config(cfg: Config, model: MeasurementModel) -> TargetEs
     inflate = _applies(ec.inflate_covariance, model.kind)
     options: dict[str, Any] = {"gate_k": ec.gate_sigma, "area": estimator_area(cfg),
                                "inflate_covariance": inflate}
+    if inflate and model.kind == "rss":
+        r = cfg.measurement.rss
+        options.update(shadowing_m=r.shadowing_m, shadowing_db=r.shadowing_db)
     if ec.kind == "nls":
         return make_estimator("nls", model, window_size=ec.window, **options)
     return make_estimator("ekf", model, **options)
