@@ -40,6 +40,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from companion.estimation.gauss_newton import huber_weights
+from companion.estimation.state import StateModel
 from companion.estimation.types import FloatArray
 
 __all__ = ["NULL_SIGMAS", "VarianceComponents", "exponential_kernel", "sandwich_extra", "variance_components"]
@@ -131,3 +133,34 @@ def sandwich_extra(cov: FloatArray, g: FloatArray, kernel: FloatArray) -> FloatA
     share adds per unit c_s. Symmetrised."""
     b = cov @ (g.T @ (kernel @ g)) @ cov
     return np.asarray(0.5 * (b + b.T), dtype=np.float64)
+
+
+def honest_covariance(state: StateModel, sigma: float, sensors: FloatArray, z: FloatArray, x: FloatArray,
+                      cost: float, cov_full: FloatArray, *, huber_k: float, shadowing_m: float,
+                      shadowing_db: float, prior_count: int) -> tuple[float, FloatArray, float]:
+    """The covariance of the fix ``x`` (its least-squares cost ``cost``, its covariance under
+    white errors ``cov_full`` = A⁻¹) from the readings ``z`` at ``sensors``: v_w A⁻¹ + c_s A⁻¹
+    Gᵀ K G A⁻¹, the shared share c_s from :func:`variance_components` (counted when significant)
+    and at least (``shadowing_db`` / sigma)²; without a shared share v_w = max(1, χ²/dof) over the
+    readings, the ``prior_count`` folded ones and the free parameters' priors. Returns (the
+    readings' variance factor v_w + c_s, for the gate; the covariance; the widening of its
+    position block's major axis)."""
+    e = (z - state.predict_many(sensors, x)) / sigma
+    w = huber_weights(e, huber_k)
+    jac = state.jacobian_many(sensors, x) / sigma
+    kernel = exponential_kernel(sensors, shadowing_m)
+    vc = variance_components(w * e, jac, cov_full, kernel)
+    floor = (shadowing_db / sigma) ** 2
+    c_s = max(vc.shared if vc.significant else 0.0, floor)
+    if c_s > 0.0:
+        v_w = max(1.0, vc.white)  # the white share, never below the configured sigma
+    else:
+        dof = len(z) + prior_count + len(state.free) - state.dim
+        v_w = max(1.0, cost / dof) if dof > 0 else 1.0
+    cov = v_w * cov_full
+    if c_s > 0.0:
+        cov = cov + c_s * sandwich_extra(cov_full, jac * w[:, None], kernel)
+    before = float(np.linalg.eigvalsh(cov_full[:2, :2])[-1])
+    after = float(np.linalg.eigvalsh(cov[:2, :2])[-1])
+    return v_w + c_s, cov, after / before if before > 0.0 else 1.0
+

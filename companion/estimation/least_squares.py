@@ -106,7 +106,7 @@ from companion.estimation._base import (
     rejected_result,
 )
 from companion.estimation.candidates import Candidate, CandidateSearch
-from companion.estimation.correlated import exponential_kernel, sandwich_extra, variance_components
+from companion.estimation.correlated import honest_covariance
 from companion.estimation.gauss_newton import (
     full_covariance,
     huber_weights,
@@ -164,6 +164,31 @@ class _Prior:
         if self.m is None:
             return self.lam, self.eta, self.c
         return self.lam, self.eta, self.c, self.m
+
+    def fold(self, state: StateModel, sigma: float, sensor: FloatArray, z: float, x_lin: FloatArray,
+             *, gate_k: float, huber_k: float) -> None:
+        """Fold one measurement in, linearised at x_lin.
+
+        e(x) ≈ e0 − J (x − x_lin), e0 = (z − h(x_lin))/σ, J = H/σ; with Huber weight w:
+        w (e0 + J x_lin − J x)² = x (w JᵀJ) x − 2 w (e0 + J x_lin) J x + w (e0 + J x_lin)².
+        A measurement beyond the gate at x_lin is dropped (an outlier of the established fix).
+        """
+        e0 = (z - state.predict(sensor, x_lin)) / sigma
+        if abs(e0) > gate_k:
+            return
+        w = float(huber_weights(np.array([e0]), huber_k)[0])
+        if self.m is not None:
+            # n unknown: exact in P0 and n, linearised in the position only (bilinear_row)
+            a = bilinear_row(state, sensor, z, x_lin)
+            self.m = self.m + w * np.outer(a, a)
+            self.count += 1
+            return
+        j = state.jacobian(sensor, x_lin) / sigma
+        b = e0 + float(j @ x_lin)
+        self.lam = self.lam + w * np.outer(j, j)
+        self.eta = self.eta + w * b * j
+        self.c += w * b * b
+        self.count += 1
 
 
 class LeastSquaresEstimator(Counted):
@@ -413,29 +438,9 @@ class LeastSquaresEstimator(Counted):
         self._res_n += 1
 
     def _marginalise(self, sensor: FloatArray, z: float, x_lin: FloatArray) -> None:
-        """Fold one measurement into the prior, linearised at x_lin.
-
-        e(x) ≈ e0 − J (x − x_lin), e0 = (z − h(x_lin))/σ, J = H/σ; with Huber weight w:
-        w (e0 + J x_lin − J x)² = x (w JᵀJ) x − 2 w (e0 + J x_lin) J x + w (e0 + J x_lin)².
-        A measurement beyond the gate at x_lin is dropped (an outlier of the established fix).
-        """
-        sigma = self._model.sigma
-        e0 = (z - self._state.predict(sensor, x_lin)) / sigma
-        if abs(e0) > self.gate_k:
-            return
-        w = float(huber_weights(np.array([e0]), self.huber_k)[0])
-        if self._prior.m is not None:
-            # n unknown: exact in P0 and n, linearised in the position only (bilinear_row)
-            a = bilinear_row(self._state, sensor, z, x_lin)
-            self._prior.m = self._prior.m + w * np.outer(a, a)
-            self._prior.count += 1
-            return
-        j = self._state.jacobian(sensor, x_lin) / sigma
-        b = e0 + float(j @ x_lin)
-        self._prior.lam = self._prior.lam + w * np.outer(j, j)
-        self._prior.eta = self._prior.eta + w * b * j
-        self._prior.c += w * b * b
-        self._prior.count += 1
+        """Fold one measurement into the prior, linearised at x_lin (:meth:`_Prior.fold`)."""
+        self._prior.fold(self._state, self._model.sigma, sensor, z, x_lin, gate_k=self.gate_k,
+                         huber_k=self.huber_k)
 
     def _working_set(self) -> tuple[FloatArray, FloatArray]:
         s = np.concatenate((self._win_s[: self._win_n], self._res_s[: self._res_n]))
@@ -532,31 +537,13 @@ class LeastSquaresEstimator(Counted):
     def _honest(self, sensors: FloatArray, z: FloatArray, best: Candidate,
                 cov_full: FloatArray) -> tuple[float, FloatArray, float]:
         """(the readings' variance factor for the gate, the covariance, its widening) at the best
-        fix: v_w A⁻¹ + c_s A⁻¹ Gᵀ K G A⁻¹ (:mod:`companion.estimation.correlated`); without
-        inflation (1, A⁻¹, 1)."""
+        fix (:func:`companion.estimation.correlated.honest_covariance`); without inflation (1,
+        A⁻¹, 1)."""
         if not self.inflate_covariance:
             return 1.0, cov_full, 1.0
-        state = self._state
-        sigma = self._model.sigma
-        e = (z - state.predict_many(sensors, best.x)) / sigma
-        w = huber_weights(e, self.huber_k)
-        jac = state.jacobian_many(sensors, best.x) / sigma
-        kernel = exponential_kernel(sensors, self.shadowing_m)
-        vc = variance_components(w * e, jac, cov_full, kernel)
-        floor = (self.shadowing_db / sigma) ** 2
-        c_s = max(vc.shared if vc.significant else 0.0, floor)
-        if c_s > 0.0:
-            v_w = max(1.0, vc.white)  # the white share, never below the configured sigma
-        else:
-            terms = len(z) + self._prior.count + len(state.free)
-            dof = terms - state.dim
-            v_w = max(1.0, best.cost / dof) if dof > 0 else 1.0
-        cov = v_w * cov_full
-        if c_s > 0.0:
-            cov = cov + c_s * sandwich_extra(cov_full, jac * w[:, None], kernel)
-        before = float(np.linalg.eigvalsh(cov_full[:2, :2])[-1])
-        after = float(np.linalg.eigvalsh(cov[:2, :2])[-1])
-        return v_w + c_s, cov, after / before if before > 0.0 else 1.0
+        return honest_covariance(self._state, self._model.sigma, sensors, z, best.x, best.cost, cov_full,
+                                 huber_k=self.huber_k, shadowing_m=self.shadowing_m,
+                                 shadowing_db=self.shadowing_db, prior_count=self._prior.count)
 
     def _note_pull(self, pulled: bool) -> None:
         """Count solves held on the box's edge; warn once per episode after PULL_WARN_AFTER."""
