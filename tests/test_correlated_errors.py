@@ -11,34 +11,16 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from numpy.typing import NDArray
+from rss_beacon import AREA, PRIORS, TARGET, TRUTH, FloatArray, spiral
 from scipy.signal import lfilter
 
 from companion.config.schema import config_from_dict
 from companion.errors import ConfigError
 from companion.estimation import Estimate, LeastSquaresEstimator, Measurement
 from companion.estimation.correlated import exponential_kernel, sandwich_extra, variance_components
-from companion.maths.measurement import RssModel
 from companion.search.models import make_estimator_from_config, measurement_model
 
-FloatArray = NDArray[np.float64]
-
-TARGET = np.array([9.0, -14.0])
-ALT_M = 10.0
-TRUTH = RssModel(p0_dbm=-46.0, path_loss_exponent=2.4, d0_m=1.0, sigma_db=3.0, max_range_m=300.0)
-PRIORS = RssModel(p0_dbm=-40.0, path_loss_exponent=2.5, d0_m=1.0, sigma_db=3.0, max_range_m=300.0,
-                  p0_spread_db=8.0, path_loss_exponent_spread=0.6)
-AREA = (-45.0, 45.0, -45.0, 45.0)
 CHI2_2_3SIGMA = 11.829  # 2-D chi-square at the 3-sigma (99.73 %) level
-
-
-def track(n: int) -> FloatArray:
-    """A spiral out from 3 m to 22 m round the origin at 2 Hz, ALT_M up (0.5-1.3 m a reading)."""
-    t = np.arange(n) / 2.0
-    rad = np.minimum(3.0 + 0.25 * t, 22.0)
-    return np.stack((rad * np.cos(0.06 * t), rad * np.sin(0.06 * t), np.full(n, -ALT_M)), axis=1)
 
 
 def smooth_regressors(x: FloatArray) -> FloatArray:
@@ -69,17 +51,23 @@ def test_kernel_is_the_exponential_correlation() -> None:
         exponential_kernel(x, 0.0)
 
 
-@settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), n=st.integers(60, 400))
-def test_white_residuals_show_no_shared_share(seed: int, n: int) -> None:
-    """White errors of variance 1 through a 4-parameter fit: v̂_w ≈ 1 and ĉ_s within 4 of its
-    white-noise standard deviations of 0 (a false alarm would widen a right model's covariance)."""
-    rng = np.random.default_rng(seed)
-    x = track(n)
-    psi, j, cov = fit_residuals(rng.normal(size=n), smooth_regressors(x))
-    vc = variance_components(psi, j, cov, exponential_kernel(x, 5.0))
-    assert abs(vc.shared) < 4.0 * vc.shared_sd
-    assert abs(vc.white - 1.0) < 0.35 + 4.0 * vc.shared_sd
+@pytest.mark.parametrize("n", [60, 150, 400])
+def test_white_residuals_rarely_show_a_shared_share(n: int) -> None:
+    """White errors of variance 1 through a 4-parameter fit, 200 seeds: ĉ_s is significant (above
+    2 of its white-noise standard deviations, the estimator's rule) in at most 8 % of them (a
+    false alarm widens a right model's covariance; measured 3.7-5.0 %, a one-sided 2-sigma
+    Gaussian tail being 2.3 %), and v̂_w averages 1 (a per-seed bound would be a tail event:
+    a search over seeds finds one beyond any fixed number of standard deviations)."""
+    x = spiral(n)
+    kernel, regressors = exponential_kernel(x, 5.0), smooth_regressors(x)
+    alarms, white = 0, []
+    for seed in range(200):
+        psi, j, cov = fit_residuals(np.random.default_rng(seed).normal(size=n), regressors)
+        vc = variance_components(psi, j, cov, kernel)
+        alarms += bool(vc.significant)
+        white.append(vc.white)
+    assert alarms <= 16, alarms
+    assert abs(float(np.mean(white)) - 1.0) < 0.05
 
 
 def test_shared_share_is_recovered_though_the_fit_absorbs_part_of_it() -> None:
@@ -87,7 +75,7 @@ def test_shared_share_is_recovered_though_the_fit_absorbs_part_of_it() -> None:
     within 20 % of 0.5) and significant in most; the plain pair average Σ K ψψ / Σ K², blind to
     what the fit took, is much lower."""
     n = 240
-    x = track(n)
+    x = spiral(n)
     k = exponential_kernel(x, 5.0)
     chol = np.linalg.cholesky(k + 1e-9 * np.eye(n))
     est, naive, significant = [], [], 0
@@ -110,7 +98,7 @@ def test_sandwich_extra_is_the_brute_force_product() -> None:
     g = rng.normal(size=(50, 4))
     a = g.T @ g + np.eye(4)
     cov = np.linalg.inv(a)
-    k = exponential_kernel(track(50), 5.0)
+    k = exponential_kernel(spiral(50), 5.0)
     np.testing.assert_allclose(sandwich_extra(cov, g, k), cov @ g.T @ k @ g @ cov, rtol=1e-10)
 
 
@@ -129,7 +117,7 @@ def run(seed: int, inflate: bool, ar: float, *, n: int = 240) -> Estimate:
     """The spiral with white 2 dB noise plus an AR(1) error of 3 dB (coefficient ``ar`` a
     reading, i.e. correlated over −0.5 m / ln ar … −1.3 m / ln ar along the track)."""
     rng = np.random.default_rng(seed)
-    sensors = track(n)
+    sensors = spiral(n)
     z = TRUTH.predict_many(sensors, TARGET) + rng.normal(0.0, 2.0, n)
     if ar:
         innov = rng.normal(0.0, 3.0 * math.sqrt(1.0 - ar * ar), n)

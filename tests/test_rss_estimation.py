@@ -14,30 +14,12 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from numpy.typing import NDArray
+from rss_beacon import ALT_M, AREA, PRIORS, TARGET, TRUTH, FloatArray, spiral
 
 from companion.estimation import EkfEstimator, Estimate, LeastSquaresEstimator, Measurement, make_estimator
 from companion.estimation.gauss_newton import correlation_time, full_covariance
 from companion.estimation.state import StateModel, position_information, profile_params
 from companion.maths.measurement import RangeModel, RssModel
-
-FloatArray = NDArray[np.float64]
-
-TARGET = np.array([9.0, -14.0])
-ALT_M = 10.0
-#: the beacon of the field: what the mock's RSS beacon does in issue #14
-TRUTH = RssModel(p0_dbm=-46.0, path_loss_exponent=2.4, d0_m=1.0, sigma_db=3.0, max_range_m=300.0)
-#: what the companion is told: configs/rss.yaml's priors
-PRIORS = RssModel(p0_dbm=-40.0, path_loss_exponent=2.5, d0_m=1.0, sigma_db=3.0, max_range_m=300.0,
-                  p0_spread_db=8.0, path_loss_exponent_spread=0.6)
-AREA = (-45.0, 45.0, -45.0, 45.0)  # configs/rss.yaml: the area ±35 m plus the 10 m margin
-
-
-def spiral(n: int, rate_hz: float = 2.0) -> FloatArray:
-    """Sensor positions (n, 3): out from 3 m to 22 m around the origin at 0.06 rad/s, ALT_M up."""
-    t = np.arange(n) / rate_hz
-    rad = np.minimum(3.0 + 0.25 * t, 22.0)
-    return np.stack((rad * np.cos(0.06 * t), rad * np.sin(0.06 * t), np.full(n, -ALT_M)), axis=1)
 
 
 def readings(sensors: FloatArray, z: FloatArray, rate_hz: float = 2.0) -> list[Measurement]:
