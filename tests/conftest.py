@@ -63,6 +63,22 @@ SLOW_TESTS = {
     "sitl_mock/test_sitl_beacon.py": {
         "test_plain_pymavlink_client_receives_range_with_configured_noise": 6.0,
     },
+    # measured -n 2 on the idle machine (make test-fast had grown to 4 min 16 s with them)
+    "test_rss_estimation.py": {
+        "test_ten_hertz_for_ten_minutes_keeps_the_working_set_bounded": 99.2,
+        "test_noise_larger_than_configured_is_absorbed_by_the_chi2_scale": 10.9,
+        "test_shadowing_and_antenna_pattern_keep_the_covariance_honest": 9.8,
+        "test_p0_offset_moves_the_p0_estimate_by_the_offset": 7.2,
+    },
+    "test_correlated_errors.py": {
+        "test_ar_correlated_errors_are_covered_by_the_widened_covariance": 34.9,
+        "test_white_errors_leave_the_covariance_as_it_was": 12.8,
+    },
+    "test_study_rss.py": {"test_the_same_bytes_on_one_and_two_workers": 17.1},
+    "test_study_engine.py": {
+        "test_same_bytes_on_a_pool_and_on_a_local_cluster": 14.4,
+        "test_a_killed_dask_worker_loses_no_run": 11.3,
+    },
 }
 SLOW_FIXTURES = {
     # file -> fixtures whose setup takes more than about 5 s: every test that uses one is slow
