@@ -176,7 +176,8 @@ class Autopilot:
     def _mode_params(self, name: str) -> tuple[float, ...]:
         raise NotImplementedError
 
-    async def _wait_heartbeat(self, predicate: Callable[[Heartbeat], bool], timeout_s: float) -> bool:
+    async def _wait_heartbeat(self, predicate: Callable[[Heartbeat], bool], timeout_s: float | None) -> bool:
+        """True once a HEARTBEAT of the autopilot satisfies ``predicate`` (None: no time limit)."""
         current = self.link.autopilot
         if current is not None and predicate(current):
             return True
@@ -240,11 +241,25 @@ class Autopilot:
 
     # -- arming
     async def _arm_disarm(self, arm: bool, force: bool) -> None:
+        """The command, confirmed by its ACK or by its effect, whichever comes first: on a lossy
+        link the HEARTBEAT's armed flag can show the vehicle armed while the ACKs are still
+        being lost, and ArduPilot disarms again if no takeoff follows within DISARM_DELAY (10 s;
+        ArduCopter/motors.cpp auto_disarm_check), so the retries must not outlast the effect."""
+        command = asyncio.ensure_future(self.link.command(
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0, _FORCE_ARM_MAGIC if force else 0,
+            timeout_s=self.command_timeout_s, retries=self.command_retries,
+        ))  # fmt: skip
+        effect = asyncio.ensure_future(self._wait_heartbeat(lambda hb: hb.armed == arm, None))
         try:
-            await self.link.command(
-                mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0, _FORCE_ARM_MAGIC if force else 0,
-                timeout_s=self.command_timeout_s, retries=self.command_retries,
-            )  # fmt: skip
+            await asyncio.wait((command, effect), return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for t in (command, effect):
+                t.cancel()
+            await asyncio.wait((command, effect))
+        if effect.done() and not effect.cancelled() and effect.result():
+            return  # the HEARTBEAT shows it done
+        try:
+            command.result()
         except CommandTimeout:
             # every ACK lost on a lossy link: the HEARTBEAT still says whether it happened
             log.warning("no ACK for %s; checking the HEARTBEAT", "arm" if arm else "disarm")

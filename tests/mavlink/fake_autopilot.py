@@ -44,6 +44,7 @@ class FakeAutopilot(asyncio.DatagramProtocol):
     mode_switch_delay_beats: int = 0
     reject_param_values: dict[str, float] = field(default_factory=dict)
     received: list[Any] = field(default_factory=list)
+    ack_lost: set[int] = field(default_factory=set)  # commands carried out whose ACKs never come
 
     def __post_init__(self) -> None:
         self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -136,6 +137,8 @@ class FakeAutopilot(asyncio.DatagramProtocol):
         results = reply if isinstance(reply, list) else [reply]
         if results[-1] == mavlink.MAV_RESULT_ACCEPTED:
             self._apply(msg)
+        if msg.command in self.ack_lost:
+            return
         for result in results:
             self._ack(msg.command, result)
 

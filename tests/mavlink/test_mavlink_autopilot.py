@@ -204,6 +204,25 @@ def test_ardupilot_position_trust_needs_absolute_ekf_position() -> None:
     run(body)
 
 
+def test_an_arm_whose_acks_are_lost_is_done_when_the_heartbeat_shows_it_armed() -> None:
+    """The armed flag confirms the arm at once: the retries do not run on (40 % loss, seen in a
+    run: the vehicle armed, five more ARMs, ArduPilot disarmed 10 s later before the takeoff)."""
+    async def body() -> None:
+        fake = FakeAutopilot(autopilot=APM, ack_lost={mavlink.MAV_CMD_COMPONENT_ARM_DISARM})
+        async with connected(fake) as link:
+            ap = ArduCopter(link, command_retries=6, **FAST)
+            t0 = asyncio.get_running_loop().time()
+            await ap.arm()
+            took = asyncio.get_running_loop().time() - t0
+            assert fake.armed and link.autopilot is not None and link.autopilot.armed
+            arms = [m for m in fake.received_of("COMMAND_LONG")
+                    if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+            assert len(arms) == 1, len(arms)  # one ARM: its effect came before the first retry
+            assert took < FAST["command_timeout_s"], took
+
+    run(body)
+
+
 def test_a_stream_that_does_not_arrive_is_asked_for_again_with_a_growing_wait() -> None:
     """keep_streams: LOCAL_POSITION_NED arrives, so it is not asked for; GLOBAL_POSITION_INT
     does not until it is sent, so it is asked for every check, then every 2, 4, ... checks."""
