@@ -74,6 +74,8 @@ TRANSIT_MARGIN_S = 1.0
 THROUGH_MIN_FRACTION = 0.5
 """Closer to the focus than this fraction of r_t the plan is the focus's own (the line through it
 is not defined well enough)."""
+
+
 @dataclass(frozen=True, slots=True)
 class BeaconState:
     """One beacon's outcome: ``localized_at_s`` (None: not localized), its current estimate,
@@ -105,7 +107,6 @@ class MultiSearch:
         self.unknown_id = 0
         self.warnings: list[str] = []
         self._focus = next(iter(self.beacons))
-        self._heard_any_other = False
         self.on_replan_wanted: Callable[[], None] | None = None
         self._kind: dict[int, tuple[bool, bool]] = {}
 
