@@ -23,7 +23,7 @@ from companion.maths import density
 from companion.planning import Planner, PlanRequest
 from companion.planning.nlp import JOINT_PARAMETERS
 from companion.planning.planner import JOINT_SLOTS, joint_capable
-from companion.search.multi import MultiSearch, precision_deficit
+from companion.search.multi import CORNER_FRACTION, MultiSearch, corner_point, precision_deficit
 from companion.search.tracking import TrackPoint
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -207,15 +207,77 @@ def test_the_joint_request_carries_the_next_beacon_and_weights_by_the_precision_
 def test_a_precise_focus_is_flown_to_in_transit_legs_and_then_through() -> None:
     cfg = multi_config()
     reach = cfg.vehicle.max_speed_m_s * (cfg.planner.replan_period_s + 1.0)
-    s = _search("joint", {0: _est(20.0, 0.0, 0.1), 1: _est(30.0, 10.0, 0.1)})
+    # beacon 1 straight on beyond the focus: no corner to cut
+    s = _search("joint", {0: _est(20.0, 0.0, 0.1), 1: _est(30.0, 0.0, 0.1)})
     far = s.plan_request(0.0, np.zeros(2), np.zeros(2), ALT_M, None)
     assert far.explore and far.joint
-    np.testing.assert_allclose(far.estimate_ne_m, [reach, 0.0])  # a replan period's flight on
-    np.testing.assert_allclose(far.next_ne_m, [20.0, 0.0])  # type: ignore[arg-type]  # arriving heading on
+    np.testing.assert_allclose(far.estimate_ne_m, [reach, 0.0], atol=1e-12)  # a replan period's flight on
+    np.testing.assert_allclose(far.next_ne_m, [20.0, 0.0], atol=1e-12)  # type: ignore[arg-type]
     near = s.plan_request(1.0, np.array([17.0, 0.0]), np.array([1.0, 0.0]), ALT_M, None)
     assert near.explore and near.next_ne_m is None
-    np.testing.assert_allclose(near.estimate_ne_m, [17.0 + reach, 0.0])  # through the focus
+    np.testing.assert_allclose(near.estimate_ne_m, [17.0 + reach, 0.0], atol=1e-12)  # through the focus
     assert math.isclose(float(np.hypot(*(near.estimate_ne_m - [17.0, 0.0]))), reach)
+
+
+def test_a_transit_leg_cuts_the_corner_inside_the_termination_disc() -> None:
+    cfg = multi_config()
+    r_t = cfg.termination.radius_m
+    # beacon 1 is behind the vehicle's left: the leg aims inside the corner, within r_t of the focus
+    s = _search("joint", {0: _est(20.0, 0.0, 0.1), 1: _est(10.0, 10.0, 0.1)})
+    near = s.plan_request(1.0, np.array([17.0, 0.0]), np.array([1.0, 0.0]), ALT_M, None)
+    aim = corner_point(np.array([17.0, 0.0]), np.array([20.0, 0.0]), np.array([10.0, 10.0]),
+                       CORNER_FRACTION * r_t)
+    assert 0.0 < float(np.hypot(*(aim - [20.0, 0.0]))) <= CORNER_FRACTION * r_t < r_t
+    assert aim[0] < 20.0 and aim[1] > 0.0  # towards both the vehicle and the next beacon
+    # the leg is the line from the vehicle through the inset point, as far on as before
+    d = near.estimate_ne_m - np.array([17.0, 0.0])
+    assert math.isclose(float(np.hypot(*d)), cfg.vehicle.max_speed_m_s * (cfg.planner.replan_period_s + 1.0))
+    a = aim - np.array([17.0, 0.0])
+    assert abs(float(d[0] * a[1] - d[1] * a[0])) < 1e-9  # collinear
+
+
+@given(st.floats(-40, 40), st.floats(-40, 40), st.floats(-40, 40), st.floats(-40, 40), st.floats(0.0, 2.0))
+def test_the_corner_point_is_within_the_inset_and_none_when_straight_on(
+        pn: float, pe: float, qn: float, qe: float, inset: float) -> None:
+    focus = np.array([1.0, 2.0])
+    p0, nxt = np.array([pn, pe]), np.array([qn, qe])
+    aim = corner_point(p0, focus, nxt, inset)
+    assert float(np.hypot(*(aim - focus))) <= inset + 1e-12
+    straight = corner_point(focus - np.array([5.0, 0.0]), focus, focus + np.array([7.0, 0.0]), inset)
+    np.testing.assert_allclose(straight, focus, atol=1e-12)
+
+
+def test_the_baseline_flies_first_to_the_beacon_nearest_by_range_while_all_are_circles() -> None:
+    # at the start every estimate is a range circle centred on the vehicle: the nearest beacon is
+    # the one of the smallest radius (not the first id, as the centres tie)
+    circles = {0: _est(0.0, 0.0, 30.0, ambiguous=True, converged=False),
+               1: _est(0.0, 0.0, 4.0, ambiguous=True, converged=False),
+               2: _est(0.0, 0.0, 12.0, ambiguous=True, converged=False)}
+    s = _search("one_at_a_time", circles)
+    s.plan_request(0.0, np.zeros(2), np.zeros(2), ALT_M, None)
+    assert s.focus_id == 1
+    # once the focus is more than a circle it is kept until localized, even when another is nearer
+    s.beacons[1].estimator = _Fixed(_est(0.0, 4.0, 0.5))  # type: ignore[assignment]
+    s.beacons[2].estimator = _Fixed(_est(1.0, 0.0, 0.5))  # type: ignore[assignment]
+    s.plan_request(1.0, np.zeros(2), np.zeros(2), ALT_M, None)
+    assert s.focus_id == 1
+
+
+def test_the_joint_density_is_the_mixture_of_the_unlocalized_beacons() -> None:
+    ests = {0: _est(5.0, 0.0, 1.0), 1: _est(-20.0, 25.0, 0.5), 2: _est(30.0, 0.0, 0.1)}
+    on = _search("joint", ests)
+    req = on.plan_request(0.0, np.zeros(2), np.zeros(2), ALT_M, None)
+    cfg = multi_config()
+    mo = cfg.density.max_order
+    own = on.beacons[0].history.density().fixed_size_parameters(mo)
+    other = on.beacons[1].history.density().fixed_size_parameters(mo)
+    w1 = cfg.planner.others_density_weight * precision_deficit(cfg, ests[1])
+    assert w1 > 0.0  # beacon 2 is precise: weight 0
+    np.testing.assert_allclose(req.density_params, (own + w1 * other) / (1.0 + w1))
+    off = _search("joint", ests)
+    off.cfg = replace_path(off.cfg, "planner.others_density_weight", 0.0)
+    plain = off.plan_request(0.0, np.zeros(2), np.zeros(2), ALT_M, None)
+    np.testing.assert_array_equal(plain.density_params, own)
 
 
 @pytest.mark.parametrize("mode", ["joint", "one_at_a_time"])

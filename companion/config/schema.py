@@ -224,13 +224,21 @@ class PlannerConfig:
     multi_beacon: Literal["joint", "one_at_a_time"] = "joint"
     """Several beacons: ``joint`` re-decides at each replan which beacon to fly to (the first of
     the shortest tour through the unlocalized estimates); ``one_at_a_time`` flies to the nearest
-    unlocalized estimate until it is localized (the baseline). Both listen to every beacon."""
+    unlocalized estimate until it is localized (the baseline; nearest by the range while the
+    estimates are still range circles). Both listen to every beacon."""
     others_information_weight: float = num(0.0, ge=0.0, le=100.0,
                                             doc="joint: weight of the other beacons' information")
     """``joint``: the weight (times ``weights.fim`` and each beacon's precision deficit) of the
     information about the beacons other than the one flown to. 0 by default: on the multi study
     (seed 1, 50 runs) 1 made the mean t_f 6 s longer and 0.25 0.7 s longer, the tour itself bringing
     the others to precision long before they are reached."""
+    others_density_weight: float = num(1.0, ge=0.0, le=100.0,
+                                       doc="joint: weight of the other beacons' density in the mixture")
+    """``joint``: the density term's target density is the mixture of the focus's (weight 1) and
+    each other unlocalized beacon's (this weight times its precision deficit), per axis (the NLP's
+    density is a product of per-axis marginals). On the multi study (seed 1, 50 runs) 1 and 0.25
+    changed the mean t_f by +0.1 s, within its noise: the end point is pulled by the estimate term
+    far more than by the density."""
 
     def _check(self) -> list[tuple[str, str]]:
         out = []

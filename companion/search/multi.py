@@ -20,23 +20,36 @@ exactly as before. Pure: no clock, no I/O; times are the callers'.
   ``planner.multi_beacon: joint`` takes at each replan the first beacon of the shortest tour
   from the vehicle through every unlocalized estimate (so the order is re-decided as estimates
   move); ``one_at_a_time`` (the baseline) the nearest unlocalized estimate, kept until it is
-  localized, with the others only listened to (the one-beacon problem of the focus). A beacon
+  localized, with the others only listened to (the one-beacon problem of the focus). While the
+  estimates are still range circles (the start: every circle centred on the vehicle) "nearest"
+  is by the circle's radius, i.e. the range heard (:func:`_expected_distance`); before it was by
+  the centres, which tie, so the baseline flew first to beacon 0 wherever it was (mean t_f
+  112.1 s on the study's seed 1, 109.2 s with the nearest by range). A beacon
   silent for ``beacon.silence_timeout_s`` is planned for only when no beacon that is still heard
   is left.
 - ``joint`` plans for the tour, not only its first beacon (:meth:`MultiSearch._joint_request`):
   the request carries the next beacon of the tour (the joint NLP's ``next`` term: arrive heading
   on to it) and every other unlocalized beacon's estimate and information, weighted by
   ``planner.others_information_weight`` times how far it is from its termination rule's precision
-  (:func:`precision_deficit`). Once the focus meets the precision only arriving is missing: a
+  (:func:`precision_deficit`), and the density term's density is the mixture of the focus's and
+  the others' (``planner.others_density_weight`` times the same deficit; per axis, as the NLP's
+  density is). Once the focus meets the precision only arriving is missing: a
   transit leg at full speed towards it, a replan period's flight (plus
   :data:`TRANSIT_MARGIN_S`) at a time, and within that reach a leg through it to as far beyond,
-  not a plan that slows down to end on it; the next plan starts as soon as it is localized. An
+  not a plan that slows down to end on it; the next plan starts as soon as it is localized. With
+  a beacon after it the leg aims :data:`CORNER_FRACTION` r_t inside the corner
+  (:func:`corner_point`): the beacon is found within r_t of it, so the corner is cut. An
   estimate that changes kind (a range circle becomes a mirror pair, a pair one point) asks for a
   replan at once (``on_replan_wanted``): the plan being flown was made for what is no longer
   known. Measured (``companion study multi``, 3 beacons, 50 runs, seed 1): mean t_f 105.1 s
   before, 99.4 s with these (added in turn: transit legs 3 s, replanning on a change of kind 2 s,
   legs through 1.2 s; the ``next`` term alone 0.1 s; the others' information at weight 1 cost
-  6 s, at 0.25 0.7 s, hence weight 0).
+  6 s, at 0.25 0.7 s, hence weight 0). Then, on the honest baseline above: cutting the corner
+  0.4 s (99.4 → 99.0 s); the density mixture +0.1 s, within the noise. Where the rest goes: the
+  order flown is within 0.2 m of the omniscient shortest tour on average, and flying the true
+  best order from the start gives 98.8 s; the first beacon is localized 10.6 s later than a
+  straight flight to it would take (the range circles give no bearing, and its precision needs
+  bearings from a bent path), which both modes pay.
 """
 
 from __future__ import annotations
@@ -71,6 +84,9 @@ SWITCH_MARGIN_M = 2.0
 two near-equal orders)."""
 TRANSIT_MARGIN_S = 1.0
 """A transit leg aims this many seconds of flight beyond one replan period's."""
+CORNER_FRACTION = 0.5
+"""A transit leg to a beacon with another after it aims this fraction of r_t inside the corner
+(:func:`corner_point`)."""
 THROUGH_MIN_FRACTION = 0.5
 """Closer to the focus than this fraction of r_t the plan is the focus's own (the line through it
 is not defined well enough)."""
@@ -286,24 +302,37 @@ class MultiSearch:
             # (and a margin) at a time, arriving heading on to it; within that reach, through it
             # to the point as far beyond (a plan ending on it would have to slow down: a plan
             # lasts at least planner.min_horizon_s), and the next plan starts once it is localized
-            goal = _ne(est)
             p0 = np.asarray(req.position_ne_m, dtype=float)[:2]
+            goal = _ne(est)
+            if nxt is not None:
+                goal = corner_point(p0, goal, _ne(self.beacons[nxt].estimate),
+                                    CORNER_FRACTION * self.cfg.termination.radius_m)
             d = float(np.hypot(*(goal - p0)))
             reach = self.cfg.vehicle.max_speed_m_s * (self.cfg.planner.replan_period_s + TRANSIT_MARGIN_S)
             if d > THROUGH_MIN_FRACTION * self.cfg.termination.radius_m:
                 return dataclasses.replace(req, estimate_ne_m=p0 + (goal - p0) * (reach / d), explore=True,
                                            previous=None, sigma_est_m=0.0, alternative_ne=None,
                                            explore_pair_ne=None, next_ne_m=goal if d > reach else None)
-        ests = [e for i in self.unlocalized() if i != self._focus
-                and (e := self.beacons[i].estimate) is not None and _located(e)]
+        others = [i for i in self.unlocalized() if i != self._focus and _located(self.beacons[i].estimate)]
+        ests = [self.beacons[i].estimate for i in others]
         pc = self.cfg.planner
         fim_w = pc.others_information_weight * (pc.weights.fim if pc.fim else 0.0)
+        mix = [pc.others_density_weight * precision_deficit(self.cfg, e) for e in ests]  # type: ignore[arg-type]
+        dens = req.density_params
+        if sum(mix) > 0.0:
+            # the density term's mixture: the focus's density (weight 1) and the others', each
+            # weighted by how far it is from precision; the NLP's density is per axis (marginals)
+            mo = self.cfg.density.max_order
+            parts = [dens] + [self.beacons[i].history.density().fixed_size_parameters(mo) for i in others]
+            wts = np.array([1.0, *mix])
+            dens = np.tensordot(wts / wts.sum(), np.stack(parts), axes=1)
         return dataclasses.replace(
             req,
+            density_params=dens,
             next_ne_m=None if nxt is None else _ne(self.beacons[nxt].estimate),
             others_ne_m=np.array([_ne(e) for e in ests]).reshape(-1, 2),
-            others_information=np.array([information_of(e) for e in ests]).reshape(-1, 2, 2),
-            others_weight=np.array([fim_w * precision_deficit(self.cfg, e) for e in ests]))
+            others_information=np.array([information_of(e) for e in ests]).reshape(-1, 2, 2),  # type: ignore[arg-type]
+            others_weight=np.array([fim_w * precision_deficit(self.cfg, e) for e in ests]))  # type: ignore[arg-type]
 
     def _choose_order(self, pos: FloatArray, now_s: float) -> list[int]:
         """The focus first, then (joint) the rest of the tour planned through the unlocalized estimates."""
@@ -316,9 +345,9 @@ class MultiSearch:
         pts = {i: _ne(self.beacons[i].estimate) for i in left}
         p0 = np.asarray(pos, dtype=float)[:2]
         if self.mode == "one_at_a_time":
-            if self._focus in left:
+            if self._focus in left and not is_first_fix(self.beacons[self._focus].estimate):  # type: ignore[arg-type]
                 return [self._focus]
-            return [min(left, key=lambda i: float(np.hypot(*(pts[i] - p0))))]
+            return [min(left, key=lambda i: _expected_distance(self.beacons[i].estimate, p0))]
         best, best_len = _shortest_tour(p0, pts)
         if self._focus in left and best[0] != self._focus:
             rest = {i: q for i, q in pts.items() if i != self._focus}
@@ -339,6 +368,31 @@ def precision_deficit(cfg: Config, est: Estimate) -> float:
     info = information_of(est)
     lam = float(np.linalg.eigvalsh(0.5 * (info + info.T))[0])
     return float(np.clip(1.0 - lam * cfg.termination.max_sigma_m ** 2, 0.0, 1.0))
+
+
+def corner_point(p0: FloatArray, focus: FloatArray, nxt: FloatArray, inset_m: float) -> FloatArray:
+    """The point a transit leg from ``p0`` aims at on its way to ``focus`` and on to ``nxt``:
+    ``focus`` moved by up to ``inset_m`` into the corner, focus + inset (u_in + u_out) / 2, u_in and
+    u_out the unit vectors from ``focus`` to ``p0`` and to ``nxt``. The beacon is found when the
+    vehicle is within r_t of it, not on it: passing inside the corner shortens the path through the
+    disc and the turn after it. The inset is ``inset_m`` cos(α/2), α the angle at the focus: the
+    whole inset for a U-turn, none when ``nxt`` is straight on."""
+    def unit(v: FloatArray) -> FloatArray:
+        n = float(np.hypot(*v))
+        return v / n if n > 1e-9 else np.zeros(2)
+    return focus + inset_m * 0.5 * (unit(p0 - focus) + unit(nxt - focus))
+
+
+def _expected_distance(est: Estimate | None, p0: FloatArray) -> float:
+    """How far the beacon of ``est`` is from ``p0``: to the estimate, or for a first fix (a range
+    circle of radius R around its centre c, the target anywhere on it) the RMS distance to the
+    circle, sqrt(|c - p0|² + R²). Every first fix is centred where the vehicle first heard it, so
+    at the start the centres tie and only the radii tell the beacons apart."""
+    q = _ne(est)
+    d2 = float(np.sum((q - p0) ** 2))
+    if est is not None and is_first_fix(est):
+        d2 += est.sigma_m ** 2
+    return math.sqrt(d2)
 
 
 def _ne(est: Estimate | None) -> FloatArray:
