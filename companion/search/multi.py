@@ -314,25 +314,26 @@ class MultiSearch:
                                            previous=None, sigma_est_m=0.0, alternative_ne=None,
                                            explore_pair_ne=None, next_ne_m=goal if d > reach else None)
         others = [i for i in self.unlocalized() if i != self._focus and _located(self.beacons[i].estimate)]
-        ests = [self.beacons[i].estimate for i in others]
+        ests = [e for i in others if (e := self.beacons[i].estimate) is not None]
+        deficit = np.array([precision_deficit(self.cfg, e) for e in ests])
         pc = self.cfg.planner
         fim_w = pc.others_information_weight * (pc.weights.fim if pc.fim else 0.0)
-        mix = [pc.others_density_weight * precision_deficit(self.cfg, e) for e in ests]  # type: ignore[arg-type]
+        mix = pc.others_density_weight * deficit
         dens = req.density_params
-        if sum(mix) > 0.0:
+        if mix.sum() > 0.0:
             # the density term's mixture: the focus's density (weight 1) and the others', each
             # weighted by how far it is from precision; the NLP's density is per axis (marginals)
             mo = self.cfg.density.max_order
             parts = [dens] + [self.beacons[i].history.density().fixed_size_parameters(mo) for i in others]
-            wts = np.array([1.0, *mix])
+            wts = np.concatenate(([1.0], mix))
             dens = np.tensordot(wts / wts.sum(), np.stack(parts), axes=1)
         return dataclasses.replace(
             req,
             density_params=dens,
             next_ne_m=None if nxt is None else _ne(self.beacons[nxt].estimate),
             others_ne_m=np.array([_ne(e) for e in ests]).reshape(-1, 2),
-            others_information=np.array([information_of(e) for e in ests]).reshape(-1, 2, 2),  # type: ignore[arg-type]
-            others_weight=np.array([fim_w * precision_deficit(self.cfg, e) for e in ests]))  # type: ignore[arg-type]
+            others_information=np.array([information_of(e) for e in ests]).reshape(-1, 2, 2),
+            others_weight=fim_w * deficit)
 
     def _choose_order(self, pos: FloatArray, now_s: float) -> list[int]:
         """The focus first, then (joint) the rest of the tour planned through the unlocalized estimates."""
